@@ -1,0 +1,19 @@
+"""facemotion-runtime: 4D facial expression generation with numpy + onnxruntime (no torch).
+
+The maths of the method lives here, once, and training and export import it:
+:mod:`~facemotion_runtime.srvf` (SRVF encode/decode, amplitude), :mod:`~facemotion_runtime.sphere`
+(the unit Hilbert sphere), :mod:`~facemotion_runtime.normalise` (landmark normalisation),
+:mod:`~facemotion_runtime.motion` (a motion applied to a face), :mod:`~facemotion_runtime.mesh_io`
+and :mod:`~facemotion_runtime.sequence` (meshes and 4D sequences).
+"""
+
+from .errors import FaceMotionError, InputError, LabelError, MeshError, ModelError, OutputError, TopologyError
+from .mesh_io import Mesh, faces_hash, read_mesh, write_mesh
+from .sequence import Sequence
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "FaceMotionError", "InputError", "LabelError", "MeshError", "ModelError", "OutputError", "TopologyError",
+    "Mesh", "Sequence", "faces_hash", "read_mesh", "write_mesh", "__version__",
+]

@@ -1,0 +1,35 @@
+"""Errors a user can cause, each with a message that names the problem and the fix.
+
+Every error raised for bad input derives from :class:`FaceMotionError`, so an application (and the
+``facemotion`` CLI) can catch one type and show its one-line message without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class FaceMotionError(Exception):
+    """Base class of all user-facing facemotion errors."""
+
+
+class MeshError(FaceMotionError):
+    """A mesh file is unreadable, empty, truncated, or holds NaN/inf coordinates."""
+
+
+class TopologyError(FaceMotionError):
+    """A mesh does not match the topology (vertex count, faces) a model was trained on."""
+
+
+class LabelError(FaceMotionError):
+    """An expression label is not one the model knows."""
+
+
+class ModelError(FaceMotionError):
+    """A model file is missing, truncated, tampered with, or of an unknown format version."""
+
+
+class OutputError(FaceMotionError):
+    """An output path cannot be written."""
+
+
+class InputError(FaceMotionError):
+    """An array argument has the wrong shape or holds NaN/inf."""

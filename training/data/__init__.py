@@ -1,0 +1,1 @@
+"""Face data: rigs (procedural and from files), the 4D synthesiser, dataset readers, augmentation."""
