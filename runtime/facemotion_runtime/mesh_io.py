@@ -61,14 +61,17 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path} is not an .obj or .ply file; convert the mesh to OBJ or PLY")
     try:
-        loaded = trimesh.load(path, process=False, maintain_order=True, force="mesh", skip_materials=True)
+        loaded = trimesh.load(path, process=False, maintain_order=True, skip_materials=True)
+        if isinstance(loaded, trimesh.Scene):
+            geoms = list(loaded.geometry.values())
+            loaded = geoms[0] if len(geoms) == 1 else (trimesh.util.concatenate(geoms) if geoms else None)
     except Exception as exc:  # trimesh raises many types for malformed files
         raise MeshError(f"{path} could not be read as a mesh ({type(exc).__name__}: {exc}); "
                         "check that the file is a complete OBJ/PLY") from None
     vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64)
     if len(vertices) == 0:
-        raise MeshError(f"{path} holds no vertices; is it a mesh file?")
+        raise MeshError(f"{path} holds no vertices: it could not be read as a mesh; check that it is a complete OBJ/PLY")
     check_vertices(vertices, str(path))
     if faces.ndim != 2 or len(faces) == 0:
         raise MeshError(f"{path} holds no faces; facemotion needs a surface mesh, not a point cloud")

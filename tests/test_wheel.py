@@ -1,0 +1,56 @@
+"""The facemotion-runtime wheel: builds, installs into a fresh venv, runs without torch, ships no training code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+CHECK = r"""
+import sys, numpy as np
+import facemotion_runtime as fr
+from facemotion_runtime import srvf, sphere
+from facemotion_runtime.motion import encode_motion, landmark_track
+track = np.cumsum(np.random.default_rng(0).normal(size=(30, 68, 3)), axis=0)
+assert np.abs(srvf.curve_from_srvf(srvf.srvf(track), track[0]) - track).max() < 1e-9
+m = encode_motion(track)
+assert np.abs(landmark_track(m, track[0]) - track).max() < 1e-9
+assert abs(sphere.norm(m.unit) - 1) < 1e-12
+assert "torch" not in sys.modules, "torch was imported"
+assert "training" not in sys.modules and "export" not in sys.modules
+print("OK", fr.__version__, fr.__file__)
+"""
+
+
+@pytest.mark.slow
+def test_wheel_installs_and_runs_without_torch(tmp_path):
+    dist = tmp_path / "dist"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                    "-w", str(dist), str(REPO)], check=True)
+    wheels = list(dist.glob("facemotion_runtime-*.whl"))
+    assert len(wheels) == 1
+    wheel = wheels[0]
+    names = zipfile.ZipFile(wheel).namelist()
+    print(f"\nwheel {wheel.name}: {wheel.stat().st_size / 1e6:.2f} MB, {len(names)} files")
+    assert any(n.startswith("facemotion_runtime/srvf.py") for n in names)
+    assert not [n for n in names if n.startswith(("training/", "export/", "tests/", "benchmarks/"))]
+    assert not [n for n in names if n.endswith(".py") and ("torch" in Path(n).stem)]
+    if (REPO / "models" / "manifest.json").is_file():
+        assert "facemotion_runtime/models/manifest.json" in names
+    assert wheel.stat().st_size < 10e6, "the wheel must stay under 10 MB"
+
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    py = env_dir / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], check=True)
+    out = subprocess.run([str(py), "-c", CHECK], check=True, capture_output=True, text=True, cwd=tmp_path)
+    assert out.stdout.startswith("OK")
+    assert str(env_dir) in out.stdout  # the installed copy ran, not the repo's
+    freeze = subprocess.run([str(py), "-m", "pip", "freeze"], check=True, capture_output=True, text=True).stdout
+    assert "torch" not in freeze.lower() and "scipy" not in freeze.lower()
