@@ -1,0 +1,247 @@
+"""Train Motion3DGAN (paper Sec. 3.1, eqs. 2-6) on a transition set; CLI and library.
+
+``python -m training.gan.train --transitions X.npz --out DIR [--iters N --batch 128 --seed S --resume]``
+
+* Reference point ``p``: the Karcher mean of the training unit SRVFs (``sphere.karcher_mean``); real
+  motions enter as ``log_p(q)`` (exact maps, no clipping), generated ones as ``log_p(exp_p(G(z, c)))``.
+* The amplitude (curve length) is generated as a standardised log-amplitude, judged by the critic as an
+  extra input and pulled by the L1 reconstruction together with the tangent vector.
+* WGAN-GP, lambda = 10, ``n_critic`` = 5; generator loss ``alpha1 L_adv + alpha2 L_r`` (1 and 10);
+  Adam lr 1e-4, betas (0.5, 0.9), batch 128.
+* Multi-process: under ``torchrun --nproc_per_node K`` each process takes ``batch / K`` samples and the
+  gradients are all-reduced (averaged) over gloo before every optimiser step: the same maths as DDP,
+  written out because DDP's reducer does not support the double backward of the gradient penalty.
+  Process 0 writes the log and the checkpoints.
+* Checkpoints ``DIR/last.pt`` (every ``--ckpt-every`` iterations, for ``--resume``) and ``DIR/final.pt``
+  hold the networks, optimisers, configs, labels, ``p``, prototypes, amplitude stats, the command and the
+  data source. Deterministic from ``--seed`` (single process, fixed thread count).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from facemotion_runtime import errors, sphere
+from tqdm import tqdm
+
+from . import sphere_torch as st
+from .data import TransitionSet, load_transitions
+from .losses import critic_loss, generator_loss
+from .models import DIM, SAMPLES, Critic, ExportGenerator, Generator, ModelConfig
+
+
+@dataclass
+class TrainConfig:
+    iters: int = 3000
+    batch: int = 128
+    seed: int = 0
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.5, 0.9)
+    n_critic: int = 5
+    gp_weight: float = 10.0
+    alpha_adv: float = 1.0
+    alpha_rec: float = 10.0
+    log_every: int = 50
+    ckpt_every: int = 500
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+
+@dataclass
+class Prepared:
+    """Training tensors: tangent vectors at ``p`` and standardised log-amplitudes."""
+
+    p: np.ndarray  # (29, 68, 3) unit SRVF
+    v: torch.Tensor  # (M, 29, 204) float32
+    a: torch.Tensor  # (M,) standardised log-amplitude
+    start: torch.Tensor
+    end: torch.Tensor
+    log_amp_mean: float
+    log_amp_std: float
+
+
+def prepare(data: TransitionSet) -> Prepared:
+    """Karcher mean, log maps and amplitude statistics of the training set."""
+    p = sphere.karcher_mean(data.unit)
+    v = sphere.log_map(p, data.unit).reshape(len(data), SAMPLES, DIM)
+    log_amp = np.log(np.maximum(data.amplitude, 1e-12))
+    mu, sd = float(log_amp.mean()), float(max(log_amp.std(), 1e-6))
+    return Prepared(p, torch.from_numpy(v).float(), torch.from_numpy((log_amp - mu) / sd).float(),
+                    torch.from_numpy(data.start), torch.from_numpy(data.end), mu, sd)
+
+
+def _world() -> tuple[int, int]:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        if not dist.is_initialized():
+            dist.init_process_group("gloo")
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _all_reduce_grads(module: torch.nn.Module, world: int) -> None:
+    if world == 1:
+        return
+    for prm in module.parameters():
+        if prm.grad is not None:
+            dist.all_reduce(prm.grad)
+            prm.grad /= world
+
+
+def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: TrainConfig | None = None,
+          resume: bool = False, command: str | None = None, progress: bool = True) -> Path:
+    """Train and return the path of ``final.pt`` (written by process 0)."""
+    cfg = cfg or TrainConfig()
+    data = load_transitions(data)
+    if len(data) < 2:
+        raise errors.InputError("Motion3DGAN needs at least 2 training transitions")
+    rank, world = _world()
+    if cfg.batch % world:
+        raise errors.InputError(f"--batch {cfg.batch} must be divisible by the {world} processes")
+    out = Path(out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    prep = prepare(data)
+    cfg.model.num_labels = len(data.labels)
+    torch.manual_seed(cfg.seed)
+    G = Generator(cfg.model, torch.from_numpy(prep.p).float())
+    D = Critic(cfg.model)
+    opt_g = torch.optim.Adam(G.parameters(), lr=cfg.lr, betas=cfg.betas)
+    opt_d = torch.optim.Adam(D.parameters(), lr=cfg.lr, betas=cfg.betas)
+    rng = torch.Generator().manual_seed(cfg.seed * 1000 + rank + 1)
+    start_iter, history, wall0 = 0, [], 0.0
+    if resume and (out / "last.pt").is_file():
+        ck = torch.load(out / "last.pt", weights_only=False)
+        G.load_state_dict(ck["generator"])
+        D.load_state_dict(ck["critic"])
+        opt_g.load_state_dict(ck["opt_g"])
+        opt_d.load_state_dict(ck["opt_d"])
+        rng.set_state(ck["rng"][rank] if rank < len(ck["rng"]) else ck["rng"][0])
+        start_iter, history, wall0 = ck["iteration"], ck["history"], ck["wall_time_s"]
+    bl = cfg.batch // world
+    M = len(prep.v)
+    p32 = G.p
+
+    def real_batch():
+        idx = torch.randint(0, M, (bl,), generator=rng)
+        return prep.v[idx], prep.a[idx], prep.start[idx], prep.end[idx]
+
+    def fake(s, e):
+        z = torch.randn(bl, cfg.model.noise_dim, generator=rng)
+        v, a = G(z, s, e)
+        return st.log_map(p32, st.exp_map(p32, v, dims=2), dims=2), a
+
+    meta = {"config": {k: v for k, v in asdict(cfg).items() if k != "model"}, "model_config": cfg.model.to_dict(),
+            "labels": data.labels, "p": prep.p.astype(np.float32), "prototypes": data.prototypes.astype(np.float32),
+            "amplitude_stats": {"log_mean": prep.log_amp_mean, "log_std": prep.log_amp_std,
+                                "min": float(data.amplitude.min()), "max": float(data.amplitude.max())},
+            "neutral_scale_mm": data.neutral_scale_mm, "train_command": command or "library call",
+            "data_source": data.source, "num_train": M, "world_size": world}
+
+    def save(name: str, it: int, wall: float) -> None:
+        rngs = [rng.get_state()]
+        if world > 1:
+            rngs = [torch.zeros_like(rngs[0]) for _ in range(world)]
+            dist.all_gather(rngs, rng.get_state())
+        if rank != 0:
+            return
+        ck = dict(meta, generator=G.state_dict(), critic=D.state_dict(), opt_g=opt_g.state_dict(),
+                  opt_d=opt_d.state_dict(), iteration=it, history=history, wall_time_s=wall, rng=rngs)
+        tmp = out / (name + ".tmp")
+        torch.save(ck, tmp)
+        os.replace(tmp, out / name)
+
+    log = open(out / "train.log", "a") if rank == 0 else None
+    t0 = time.perf_counter() - wall0
+    bar = tqdm(range(start_iter, cfg.iters), initial=start_iter, total=cfg.iters, disable=not progress or rank,
+               desc="Motion3DGAN", unit="it")
+    for it in bar:
+        for _ in range(cfg.n_critic):
+            rv, ra, s, e = real_batch()
+            with torch.no_grad():
+                fv, fa = fake(s, e)
+            loss_d, logs_d = critic_loss(D, rv, ra, fv, fa, s, e, cfg.gp_weight, rng)
+            opt_d.zero_grad(set_to_none=True)
+            loss_d.backward()
+            _all_reduce_grads(D, world)
+            opt_d.step()
+        rv, ra, s, e = real_batch()
+        fv, fa = fake(s, e)
+        loss_g, logs_g = generator_loss(D, fv, fa, rv, ra, s, e, cfg.alpha_adv, cfg.alpha_rec)
+        opt_g.zero_grad(set_to_none=True)
+        loss_g.backward()
+        _all_reduce_grads(G, world)
+        opt_g.step()
+        if (it + 1) % cfg.log_every == 0 or it + 1 == cfg.iters:
+            rec = {"iter": it + 1, "time_s": round(time.perf_counter() - t0, 2), **logs_d, **logs_g}
+            history.append(rec)
+            if log:
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+            bar.set_postfix(w=f"{logs_d['wdist']:.3f}", rec=f"{logs_g['rec']:.3f}")
+        if (it + 1) % cfg.ckpt_every == 0:
+            save("last.pt", it + 1, time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    save("last.pt", cfg.iters, wall)
+    save("final.pt", cfg.iters, wall)
+    if log:
+        log.write(json.dumps({"done": cfg.iters, "cpu_wall_s": round(wall, 1), "threads": torch.get_num_threads(),
+                              "world_size": world}) + "\n")
+        log.close()
+    return out / "final.pt"
+
+
+def load_checkpoint(checkpoint: str | os.PathLike | dict) -> dict:
+    """A checkpoint dict (from a path or passed through)."""
+    if isinstance(checkpoint, dict):
+        return checkpoint
+    if not os.path.isfile(checkpoint):
+        raise errors.ModelError(f"Motion3DGAN checkpoint {checkpoint} not found; train one with training.gan.train")
+    return torch.load(checkpoint, weights_only=False, map_location="cpu")
+
+
+def load_generator(checkpoint: str | os.PathLike | dict) -> ExportGenerator:
+    """The generator with the ONNX contract ``(z (B,128) f32, start (B,) i64, end (B,) i64) ->
+    (srvf (B, 29, 68, 3) unit f32, amplitude (B,) f32)``, in eval mode."""
+    ck = load_checkpoint(checkpoint)
+    G = Generator(ModelConfig(**ck["model_config"]), torch.from_numpy(np.asarray(ck["p"])).float())
+    G.load_state_dict(ck["generator"])
+    stats = ck["amplitude_stats"]
+    return ExportGenerator(G, stats["log_mean"], stats["log_std"]).eval()
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m training.gan.train", description=__doc__.splitlines()[0])
+    ap.add_argument("--transitions", required=True, help="transition set .npz (training.data.augment)")
+    ap.add_argument("--out", required=True, help="output folder for train.log, last.pt and final.pt")
+    ap.add_argument("--iters", type=int, default=TrainConfig.iters, help="generator iterations")
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-critic", type=int, default=5)
+    ap.add_argument("--ckpt-every", type=int, default=500)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    ap.add_argument("--resume", action="store_true", help="continue from DIR/last.pt")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic,
+                      ckpt_every=args.ckpt_every)
+    command = "python -m training.gan.train " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    try:
+        path = train(args.transitions, args.out, cfg, resume=args.resume, command=command)
+    except errors.FaceMotionError as exc:
+        sys.exit(f"error: {exc}")
+    if dist.is_initialized():
+        dist.destroy_process_group()
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
