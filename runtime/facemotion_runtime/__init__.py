@@ -4,9 +4,12 @@ The maths of the method lives here, once, and training and export import it:
 :mod:`~facemotion_runtime.srvf` (SRVF encode/decode, amplitude), :mod:`~facemotion_runtime.sphere`
 (the unit Hilbert sphere), :mod:`~facemotion_runtime.normalise` (landmark normalisation),
 :mod:`~facemotion_runtime.motion` (a motion applied to a face), :mod:`~facemotion_runtime.mesh_io`
-and :mod:`~facemotion_runtime.sequence` (meshes and 4D sequences).
+and :mod:`~facemotion_runtime.sequence` (meshes and 4D sequences). :class:`FaceMotion`
+(:mod:`~facemotion_runtime.api`) runs the ONNX models; ``facemotion`` (:mod:`~facemotion_runtime.cli`)
+is its command line.
 """
 
+from .api import FaceMotion
 from .errors import FaceMotionError, InputError, LabelError, MeshError, ModelError, OutputError, TopologyError
 from .mesh_io import Mesh, faces_hash, read_mesh, write_mesh
 from .sequence import Sequence
@@ -15,5 +18,5 @@ __version__ = "0.1.0"
 
 __all__ = [
     "FaceMotionError", "InputError", "LabelError", "MeshError", "ModelError", "OutputError", "TopologyError",
-    "Mesh", "Sequence", "faces_hash", "read_mesh", "write_mesh", "__version__",
+    "FaceMotion", "Mesh", "Sequence", "faces_hash", "read_mesh", "write_mesh", "__version__",
 ]

@@ -1,0 +1,52 @@
+"""``manifest.json`` of a models folder: sha256, size, kind and (for ONNX) the metadata of every file.
+
+``python -m export.manifest models/`` rewrites it from the files present. The format is documented in
+:mod:`facemotion_runtime.models`, which verifies it on load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import onnx
+from facemotion_runtime._atomic import atomic_path
+from facemotion_runtime.models import FORMAT_VERSION, MANIFEST, sha256_file
+
+from .metadata import read
+
+
+def describe(path: Path) -> dict:
+    """The manifest entry of one file."""
+    entry: dict = {"sha256": sha256_file(path), "bytes": path.stat().st_size}
+    if path.suffix == ".onnx":
+        meta = read(onnx.load(str(path), load_external_data=False))
+        entry["kind"] = json.loads(meta.get("kind", '"unknown"'))
+        entry["metadata"] = meta
+    else:
+        entry["kind"] = "face" if path.suffix in (".ply", ".obj") else "data"
+    return entry
+
+
+def write_manifest(directory: str | os.PathLike, names: list[str] | None = None) -> Path:
+    """Write ``directory/manifest.json`` for ``names`` (default: every .onnx, .ply and .obj file)."""
+    directory = Path(directory)
+    if names is None:
+        names = sorted(p.name for p in directory.iterdir() if p.suffix in (".onnx", ".ply", ".obj"))
+    manifest = {"format_version": FORMAT_VERSION, "files": {n: describe(directory / n) for n in names}}
+    with atomic_path(directory / MANIFEST) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return directory / MANIFEST
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("directory", type=Path)
+    args = ap.parse_args(argv)
+    print(write_manifest(args.directory))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,291 @@
+"""The public API: :class:`FaceMotion` turns label sequences (or landmark tracks) into 4D face sequences.
+
+Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k transitions):
+
+1. the generator gives each pair ``(l_i, l_i+1)`` a unit SRVF (29, 68, 3) and an amplitude (curve length
+   of the track normalised by the face's neutral landmarks), ``z`` from ``np.random.default_rng(seed)``;
+2. each motion is re-sampled in SRVF time to ``frames`` frames (:func:`~.srvf.resample_srvf`) and played
+   with :func:`~.motion.landmark_track` from the previous transition's last frame (the first starts at
+   the neutral landmarks plus the first label's prototype apex displacement), reference = the neutral
+   landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
+3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
+   batches of ``chunk`` frames, added to the neutral mesh (:func:`~.motion.displace`).
+
+Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
+in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve several threads.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from collections.abc import Sequence as Seq
+from pathlib import Path
+
+import numpy as np
+
+from . import sphere
+from ._atomic import _parent_ready
+from .errors import InputError, OutputError
+from .mesh_io import Mesh, check_topology, read_mesh
+from .models import ModelBundle
+from .motion import Motion, displace, encode_motion, landmark_track
+from .normalise import normalise
+from .sequence import Sequence
+from .srvf import from_unit, resample_srvf, to_unit
+
+UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+DEFAULT_CHUNK = 64
+
+
+def unit_scale(units: str) -> float:
+    """Millimetres per ``units`` ('mm', 'cm' or 'm')."""
+    try:
+        return UNITS[units]
+    except KeyError:
+        raise InputError(f"unknown units '{units}'; use one of {', '.join(UNITS)}") from None
+
+
+def finite(array, name: str, shape_tail: tuple[int, ...] | None = None) -> np.ndarray:
+    """``array`` as float64, rejecting NaN/inf and (optionally) a wrong trailing shape."""
+    a = np.asarray(array, dtype=np.float64)
+    if shape_tail is not None and a.shape[a.ndim - len(shape_tail):] != shape_tail:
+        raise InputError(f"{name} must have shape (..., {', '.join(map(str, shape_tail))}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name} holds NaN or inf values; clean the input")
+    return a
+
+
+def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The rotation R (3, 3) minimising ||(source - mean) R^T - (target - mean)||."""
+    a, b = source - source.mean(0), target - target.mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(u @ vt))
+    return (u @ np.diag([1.0, 1.0, d]) @ vt).T
+
+
+class FaceMotion:
+    """Generate expression animations and transfer landmark tracks, with ONNX models."""
+
+    def __init__(self, bundle: ModelBundle):
+        self.bundle = bundle
+
+    @classmethod
+    def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
+             providers: list[str] | None = None) -> FaceMotion:
+        """Open the bundled models (or ``models_dir``); sessions start on first use."""
+        return cls(ModelBundle.load(models_dir, providers, threads))
+
+    @property
+    def labels(self) -> list[str]:
+        """The expression labels the generator knows."""
+        return self.bundle.labels
+
+    @property
+    def face(self) -> Mesh:
+        """The default neutral face (mm)."""
+        return self.bundle.face
+
+    @property
+    def landmark_indices(self) -> np.ndarray:
+        return self.bundle.decoder_contract.landmarks
+
+    # ----------------------------------------------------------------------------------------- inputs
+    def neutral(self, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm") -> Mesh:
+        """The neutral face to animate, in mm, checked against the decoder's topology."""
+        if mesh is None:
+            return self.face
+        scale = unit_scale(units)
+        m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
+        vertices = finite(m.vertices, "mesh vertices", (3,))
+        dc = self.bundle.decoder_contract
+        check_topology(m, dc.num_vertices, dc.topology_hash, what=f"mesh {mesh}" if not isinstance(mesh, Mesh)
+                       else "the mesh")
+        return Mesh(vertices * scale, np.asarray(m.faces))
+
+    def _label_ids(self, labels: Seq[str]) -> np.ndarray:
+        if isinstance(labels, str):
+            labels = [s.strip() for s in labels.split(",") if s.strip()]
+        if len(labels) < 2:
+            raise InputError(f"give at least two labels (one transition), got {list(labels)}")
+        gc = self.bundle.generator_contract
+        return np.asarray([gc.label_index(lab) for lab in labels], dtype=np.int64)
+
+    def _z(self, count: int, seed: int | None) -> np.ndarray:
+        dim = self.bundle.generator_contract.latent_dim
+        return np.random.default_rng(seed).standard_normal((count, dim)).astype(np.float32)
+
+    # ---------------------------------------------------------------------------------------- stages
+    def motions(self, start: np.ndarray, end: np.ndarray, z: np.ndarray) -> Motion:
+        """Generator outputs for label-id pairs: unit SRVFs (B, 29, 68, 3) float64 and amplitudes (B,)."""
+        z = finite(z, "z")
+        srvf, amp = self.bundle.generator.run(None, {
+            "z": z.astype(np.float32), "start": np.asarray(start, np.int64), "end": np.asarray(end, np.int64)})
+        return Motion(sphere.normalise_point(srvf), np.maximum(amp.astype(np.float64), 0.0))
+
+    def _start_landmarks(self, label_id: int, neutral_lm: np.ndarray) -> np.ndarray:
+        gc = self.bundle.generator_contract
+        proto = gc.prototypes[label_id]
+        return neutral_lm + proto * normalise(neutral_lm).scale
+
+    def _play(self, motion: Motion, frames: int, start: np.ndarray, neutral_lm: np.ndarray) -> np.ndarray:
+        """One motion re-sampled to ``frames`` frames and played from ``start``: (frames, 68, 3) mm."""
+        if frames < 2:
+            raise InputError(f"frames per transition must be >= 2, got {frames}")
+        q = from_unit(motion.unit, motion.amplitude)
+        q = resample_srvf(q, frames - 1) if frames - 1 != q.shape[-3] else q
+        return landmark_track(to_unit(q), start, reference=neutral_lm)
+
+    def landmark_track(self, labels: Seq[str], *, seed: int | None = None, frames: int = 30,
+                       neutral_landmarks: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+        """The landmark track (k*(frames-1)+1, 68, 3) mm of a label sequence, and a label per frame."""
+        ids = self._label_ids(labels)
+        names = [self.labels[i] for i in ids]
+        lm = self.face.vertices[self.landmark_indices] if neutral_landmarks is None else neutral_landmarks
+        motions = self.motions(ids[:-1], ids[1:], self._z(len(ids) - 1, seed))
+        start = self._start_landmarks(int(ids[0]), lm)
+        parts, frame_labels = [start[None]], [names[0]]
+        for i in range(len(ids) - 1):
+            track = self._play(Motion(motions.unit[i], motions.amplitude[i]), frames, start, lm)
+            parts.append(track[1:])
+            half = (frames - 1) / 2
+            frame_labels += [names[i] if t < half else names[i + 1] for t in range(1, frames)]
+            start = track[-1]
+        return np.concatenate(parts), frame_labels
+
+    def decode(self, landmark_displacement: np.ndarray, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+        """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
+        d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
+        d = d.reshape(-1, *d.shape[-2:]).astype(np.float32)
+        out = [self.bundle.decoder.run(None, {"landmark_displacement": d[i:i + chunk]})[0]
+               for i in range(0, len(d), max(1, chunk))]
+        return np.concatenate(out) if out else np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+
+    def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
+                chunk: int) -> Iterator[Sequence]:
+        lm = neutral.vertices[self.landmark_indices]
+        for i in range(0, len(track), chunk):
+            d = self.decode(track[i:i + chunk] - lm, chunk)
+            yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
+                           labels[i:i + chunk], fps)
+
+    # ---------------------------------------------------------------------------------------- public
+    def generate_chunks(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None,
+                        units: str = "mm", seed: int | None = None, frames: int = 30, fps: float = 30.0,
+                        chunk: int = DEFAULT_CHUNK) -> Iterator[Sequence]:
+        """Like :meth:`generate`, yielding consecutive chunks of at most ``chunk`` frames (bounded memory)."""
+        neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
+        yield from self._frames(track, neutral, frame_labels, fps, chunk)
+
+    def _plan(self, labels, mesh, units, seed, frames) -> tuple[Mesh, np.ndarray, list[str]]:
+        neutral = self.neutral(mesh, units)
+        track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
+                                                  neutral_landmarks=neutral.vertices[self.landmark_indices])
+        return neutral, track, frame_labels
+
+    def generate(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm",
+                 seed: int | None = None, frames: int = 30, fps: float = 30.0) -> Sequence:
+        """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
+        return concat(list(self.generate_chunks(labels, mesh=mesh, units=units, seed=seed, frames=frames,
+                                                fps=fps)))
+
+    def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
+                    mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", seed: int | None = None,
+                    frames: int = 30, fps: float = 30.0, chunk: int = DEFAULT_CHUNK,
+                    progress: bool = False) -> Path:
+        """Generate straight to ``path``: a frame folder (obj/ply) or .npz chunk by chunk, or a .glb.
+
+        The format comes from ``format`` or the suffix (none: a folder of OBJ frames).
+        """
+        from .stream import progress_bar, write_stream
+
+        fmt = (format or Path(path).suffix.lstrip(".") or "obj").lower()
+        if fmt not in ("glb", "gltf", "npz", "obj", "ply"):
+            raise OutputError(f"unknown output format '{fmt}'; use .npz, .glb, or a folder with format obj/ply")
+        _parent_ready(Path(path))  # fail before the work if the output folder is not writable
+        neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
+        chunks = self._frames(track, neutral, frame_labels, fps, chunk)
+        if fmt in ("glb", "gltf"):
+            from .gltf import GlbWriter
+
+            bar = progress_bar(len(track), progress, f"writing {Path(path).name}")
+            with GlbWriter(path, neutral.faces, base=neutral.vertices, fps=fps, units="mm",
+                           landmark_indices=self.landmark_indices) as writer:
+                for c in chunks:
+                    writer.add(c.vertices, c.labels)
+                    bar.update(c.num_frames)
+            bar.close()
+            return Path(path)
+        return write_stream(chunks, path, fmt, total=len(track), progress=progress)
+
+    def interpolate(self, a: tuple[str, str], b: tuple[str, str], *, steps: int = 5, seed: int | None = None,
+                    mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", frames: int = 30,
+                    fps: float = 30.0) -> list[Sequence]:
+        """``steps`` sequences along the sphere geodesic from transition ``a`` to transition ``b``.
+
+        Both transitions use the same latent ``z``; unit SRVFs follow :func:`~.sphere.geodesic`, the
+        amplitude and the start landmarks are interpolated linearly.
+        """
+        if steps < 2:
+            raise InputError(f"steps must be >= 2, got {steps}")
+        ia, ib = self._label_ids(list(a)), self._label_ids(list(b))
+        if len(ia) != 2 or len(ib) != 2:
+            raise InputError("interpolate takes two (start, end) label pairs")
+        neutral = self.neutral(mesh, units)
+        lm = neutral.vertices[self.landmark_indices]
+        z = np.repeat(self._z(1, seed), 2, axis=0)
+        m = self.motions(np.asarray([ia[0], ib[0]]), np.asarray([ia[1], ib[1]]), z)
+        taus = np.linspace(0.0, 1.0, steps)
+        units_path = sphere.geodesic(m.unit[0], m.unit[1], taus)
+        s0, s1 = self._start_landmarks(int(ia[0]), lm), self._start_landmarks(int(ib[0]), lm)
+        out = []
+        for tau, unit in zip(taus, units_path):
+            amp = (1 - tau) * m.amplitude[0] + tau * m.amplitude[1]
+            track = self._play(Motion(sphere.normalise_point(unit), amp), frames, (1 - tau) * s0 + tau * s1, lm)
+            name = f"{a[1]}:{1 - tau:.2f}+{b[1]}:{tau:.2f}"
+            out.append(concat(list(self._frames(track, neutral, [name] * len(track), fps, DEFAULT_CHUNK))))
+        return out
+
+    def transfer_track(self, source_track: np.ndarray, target_landmarks: np.ndarray, *,
+                       source_neutral: np.ndarray | None = None, source_units: str = "mm",
+                       align: bool = True) -> np.ndarray:
+        """The target landmark track (T, 68, 3) mm of a source track (T, 68, 3) played from ``target_landmarks``.
+
+        The source motion is encoded as a SRVF in the normalised frame of ``source_neutral`` (default:
+        the track's first frame) and played on the target from its neutral landmarks plus the scaled
+        offset of the first frame, after rotating the source onto the target (Kabsch) if ``align``:
+        ``target = lm + R (track - neutral) * scale(lm) / scale(neutral)``.
+        """
+        k = len(self.landmark_indices)
+        track = finite(source_track, "source track", (k, 3))
+        if track.ndim != 3 or len(track) < 1:
+            raise InputError(f"source track must have shape (T, {k}, 3), got {track.shape}")
+        track = track * unit_scale(source_units)
+        src0 = track[0] if source_neutral is None else (
+            finite(source_neutral, "source neutral", (k, 3)).reshape(k, 3) * unit_scale(source_units))
+        lm = np.asarray(target_landmarks, dtype=np.float64)
+        rot = _kabsch(src0, lm) if align else np.eye(3)
+        track, src0 = track @ rot.T, src0 @ rot.T
+        start = lm + (track[0] - src0) * (normalise(lm).scale / normalise(src0).scale)
+        if len(track) == 1:
+            return start[None]
+        return landmark_track(encode_motion(track, reference=src0), start, reference=lm)
+
+    def transfer(self, source_track: np.ndarray, *, mesh: str | os.PathLike | Mesh | None = None,
+                 source_neutral: np.ndarray | None = None, units: str = "mm", source_units: str = "mm",
+                 align: bool = True, fps: float = 30.0, label: str = "transfer") -> Sequence:
+        """Carry a source landmark track (T, 68, 3) onto ``mesh`` (default: the bundled face).
+
+        See :meth:`transfer_track`; the target track is decoded to dense frames on the target mesh.
+        """
+        neutral = self.neutral(mesh, units)
+        target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
+                                     source_neutral=source_neutral, source_units=source_units, align=align)
+        return concat(list(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK)))
+
+
+def concat(chunks: list[Sequence]) -> Sequence:
+    """Join consecutive chunks of one sequence."""
+    first = chunks[0]
+    return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
+                    [lab for c in chunks for lab in c.labels], first.fps, first.units)
