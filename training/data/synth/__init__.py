@@ -1,0 +1,1 @@
+"""The realistic 4D synthesiser: subjects with identity and style, timing, deformation transfer, presets."""
