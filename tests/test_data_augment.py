@@ -185,3 +185,25 @@ def test_npz_round_trip_and_errors(tmp_path, full):
     d, _ = make_landmark_data(2, frames=25)
     with pytest.raises(LabelError, match="start with 'neutral'"):
         augment(d, LABELS[1:] + ["neutral"], progress=False)
+
+
+@pytest.mark.slow
+def test_against_synthesised_truth_on_ict(ict_dir):
+    """Augmented transitions of ICT-FaceKit subjects hit the true apex ends and stay near the true path."""
+    pytest.importorskip("training.data.synth.generate", reason="the synthesiser is not in this checkout")
+    from training.data.augment_eval import compare, synth_landmark_data
+    from training.data.rig_files import load_ict_rig
+
+    labels = ["neutral", "eyebrow", "mouth_open", "high_smile"]
+    data, truth = synth_landmark_data(load_ict_rig(), 2, labels, progress=False)
+    aug = augment(data, labels, keep_fraction=1.0, progress=False)
+    res = compare(aug, truth)
+    assert res["pairs_compared"] == 2 * 3 * 2
+    # both ends are the subject's apexes: frame error is at most a fraction of the apex-to-apex distance
+    assert res["augmented_frame"]["mean"] < 0.35 * res["apex_distance"]["mean"]
+    mm = aug.tracks_mm()
+    for take in truth.takes:
+        i = np.flatnonzero((aug.subject == take.subject) & (aug.start == labels.index(take.label))
+                           & (aug.end == labels.index(take.end_label)))[0]
+        ends = np.linalg.norm(mm[i, [0, -1]] - take.vertices[[0, -1]], axis=-1).mean()
+        assert ends < 0.3  # mm: synthesiser noise (0.05 mm per vertex) and the take's first-frame noise
