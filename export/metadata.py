@@ -29,7 +29,7 @@ def generator_metadata(labels: Sequence[str], prototypes: np.ndarray, *, frames:
                        num_landmarks: int = 68, latent_dim: int = 128, training_data: str = "",
                        training_command: str = "") -> dict[str, str]:
     """Metadata of a generator; ``prototypes`` (L, 68, 3): normalised apex displacement per label."""
-    protos = np.round(np.asarray(prototypes, dtype=np.float64), 6)
+    protos = np.asarray(prototypes, dtype=np.float64)
     if protos.shape != (len(labels), num_landmarks, 3):
         raise ValueError(f"prototypes must be ({len(labels)}, {num_landmarks}, 3), got {protos.shape}")
     meta = _common("generator", training_data, training_command)

@@ -59,7 +59,7 @@ def test_metadata_round_trip(models):
     assert dec.num_vertices == len(v) and np.array_equal(dec.landmarks, lm)
     gen = parse_generator(read(onnx.load(str(models / "generator.onnx"))))
     assert gen.labels == LABELS and gen.frames == 30 and gen.latent_dim == 128
-    np.testing.assert_allclose(gen.prototypes, prototypes(), atol=1e-6)
+    np.testing.assert_array_equal(gen.prototypes, prototypes())
 
 
 def test_manifest_lists_hashes_sizes_and_metadata(models):

@@ -93,9 +93,9 @@ class FaceMotion:
     # ----------------------------------------------------------------------------------------- inputs
     def neutral(self, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm") -> Mesh:
         """The neutral face to animate, in mm, checked against the decoder's topology."""
+        scale = unit_scale(units)
         if mesh is None:
             return self.face
-        scale = unit_scale(units)
         m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
         vertices = finite(m.vertices, "mesh vertices", (3,))
         dc = self.bundle.decoder_contract
