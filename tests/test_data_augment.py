@@ -187,6 +187,27 @@ def test_npz_round_trip_and_errors(tmp_path, full):
         augment(d, LABELS[1:] + ["neutral"], progress=False)
 
 
+def test_cross_subject_plays_other_subjects_motions(data):
+    d, _ = data
+    real, _ = real_transitions(d, LABELS)
+    cross = augmented_transitions(real, progress=False, cross_subject=True)
+    n_sub = len(d.subjects)
+    assert set(cross.counts().values()) == {n_sub * n_sub}
+    # subject 0 plays subject 1's (bareteeth, eyebrow): its ends are subject 1's apex displacements
+    # (normalised) added to subject 0's normalised neutral
+    a, b = LABELS.index("bareteeth"), LABELS.index("eyebrow")
+    on = {x: np.flatnonzero((real.subject == "subj01") & (real.start == 0) & (real.end == x))[0] for x in (a, b)}
+    rows = np.flatnonzero((cross.subject == "subj00") & (cross.start == a) & (cross.end == b))
+    want0 = real.neutral["subj00"] + real.tracks[on[a], -1] - real.tracks[on[a], 0]
+    want1 = real.neutral["subj00"] + real.tracks[on[b], -1] - real.tracks[on[b], 0]
+    hit = [i for i in rows if np.abs(cross.tracks[i, 0] - want0).max() < 1e-5]
+    assert len(hit) == 1 and np.abs(cross.tracks[hit[0], -1] - want1).max() < 1e-5
+    own = augmented_transitions(real, progress=False)
+    mine = np.flatnonzero((own.subject == "subj00") & (own.start == a) & (own.end == b))[0]
+    assert np.any([np.abs(cross.tracks[i] - own.tracks[mine]).max() < 1e-6 for i in rows])  # own pair included
+    kept = augment(d, LABELS, keep_fraction=0.25, cross_subject=True, progress=False)
+    assert int(np.sum(kept.origin == "augmented")) == len(cross) // 4
+
 @pytest.mark.slow
 def test_against_synthesised_truth_on_ict(ict_dir):
     """Augmented transitions of ICT-FaceKit subjects hit the true apex ends and stay near the true path."""

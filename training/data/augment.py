@@ -13,7 +13,9 @@ Augmented transitions
     (:func:`facemotion_runtime.motion.landmark_track`) and only its last frame is kept: frame i of the
     A->B track is the apex reached by ``psi(tau_i)``. Frame 0 is A's apex, frame 29 B's, exactly (the
     geodesic ends are the motions themselves). B->A is A->B reversed in time, so each unordered pair is
-    integrated once.
+    integrated once. ``cross_subject=True`` also plays every other subject's (q_A, q_B) on the subject's
+    neutral (S^2 instead of S per pair: 12 CoMA subjects x 132 pairs -> 19,008 before selection); the
+    endpoints are then the source's apex motions landed on this face, which the selection filters.
 Selection
     Prototypes: per label, the mean over takes (all subjects) of the apex displacement from the
     normalised neutral. An augmented A->B scores ``d(first - neutral, proto_A) + d(last - neutral, proto_B)``
@@ -138,35 +140,46 @@ def real_transitions(data: FaceData, labels: Sequence[str], apexes: Mapping[tupl
     return out, apex_of
 
 
-def augmented_transitions(real: Transitions, frames: int = FRAMES, progress: bool = True) -> Transitions:
-    """All augmented X->Y (X != Y, both non-neutral) of each subject, from its real neutral->X motions.
+def _onset_motions(real: Transitions, subj: str) -> list[int]:
+    """Rows of ``subj``'s first non-zero neutral->X motion per label X, in label order."""
+    first: dict[int, int] = {}
+    for i in np.flatnonzero((real.subject == subj) & (real.start == 0) & (real.end > 0)):
+        if real.amplitude[i] > 0:
+            first.setdefault(int(real.end[i]), int(i))
+    return [first[x] for x in sorted(first)]
 
-    Where a subject has several neutral->X takes, the first is used.
+
+def augmented_transitions(real: Transitions, frames: int = FRAMES, progress: bool = True,
+                          cross_subject: bool = False) -> Transitions:
+    """All augmented X->Y (X != Y, both non-neutral) of each subject, from real neutral->X motions.
+
+    By default a subject's transitions interpolate its own motions (first take per label). With
+    ``cross_subject`` every subject's pair of motions (q_A, q_B) is also played on every other subject's
+    neutral (unit SRVFs live in normalised frames, so they transfer): S^2 x pairs instead of S x pairs,
+    and the prototype selection then drops the combinations that land far from typical apexes.
     """
     labels = real.labels
     k = real.tracks.shape[2] if len(real) else real.prototypes.shape[1]
-    parts: list[Transitions] = []
     subjects = sorted(set(real.subject.tolist()))
-    for subj in tqdm(subjects, desc="augmenting subjects", disable=not progress):
-        onset = np.flatnonzero((real.subject == subj) & (real.start == 0) & (real.end > 0))
-        first: dict[int, int] = {}
-        for i in onset:
-            if real.amplitude[i] > 0:
-                first.setdefault(int(real.end[i]), int(i))
-        idx = [first[x] for x in sorted(first)]
-        if len(idx) < 2:
+    pool: list[np.ndarray] = []  # per source subject: unordered index pairs into real
+    for src in subjects:
+        idx = _onset_motions(real, src)
+        pool.append(np.array([(idx[i], idx[j]) for i in range(len(idx)) for j in range(i + 1, len(idx))],
+                             dtype=np.int64).reshape(-1, 2))
+    unit_all, amp_all = real.unit.astype(np.float64), real.amplitude.astype(np.float64)
+    parts: list[Transitions] = []
+    for si, subj in enumerate(tqdm(subjects, desc="augmenting subjects", disable=not progress)):
+        pairs = np.concatenate(pool if cross_subject else [pool[si]])
+        if not len(pairs):
             continue
         neutral = real.neutral[subj].astype(np.float64)
-        unit, amp = real.unit[idx].astype(np.float64), real.amplitude[idx].astype(np.float64)
-        ends = real.end[idx]
-        pairs = np.array([(i, j) for i in range(len(idx)) for j in range(i + 1, len(idx))], dtype=np.int64)
         tracks, start, end = [], [], []
         for c in range(0, len(pairs), _PAIR_CHUNK):
             pc = pairs[c: c + _PAIR_CHUNK]
-            t = pair_transitions(unit, amp, neutral, pc, frames)
+            t = pair_transitions(unit_all, amp_all, neutral, pc, frames)
             tracks += [t, t[:, ::-1]]
-            start += [ends[pc[:, 0]], ends[pc[:, 1]]]
-            end += [ends[pc[:, 1]], ends[pc[:, 0]]]
+            start += [real.end[pc[:, 0]], real.end[pc[:, 1]]]
+            end += [real.end[pc[:, 1]], real.end[pc[:, 0]]]
         tracks = np.concatenate(tracks)
         u, a = encode_motion(tracks, reference=neutral)
         m = len(tracks)
@@ -206,14 +219,14 @@ def select_closest(trans: Transitions, keep_fraction: float, per_pair: bool = Tr
 
 def augment(data: FaceData, labels: Sequence[str], keep_fraction: float = 0.5, seed: int = 0,
             per_pair: bool = True, apexes: Mapping[tuple[str, str], int] | None = None,
-            frames: int = FRAMES, progress: bool = True) -> Transitions:
+            frames: int = FRAMES, progress: bool = True, cross_subject: bool = False) -> Transitions:
     """The Motion3DGAN training set: real neutral->X, X->neutral and the selected augmented X->Y.
 
     ``seed`` orders the output deterministically-randomly (real first, then augmented, each shuffled),
     so a training loader can take any prefix. See the module docstring for the method.
     """
     real, _ = real_transitions(data, labels, apexes, frames)
-    aug = select_closest(augmented_transitions(real, frames, progress), keep_fraction, per_pair)
+    aug = select_closest(augmented_transitions(real, frames, progress, cross_subject), keep_fraction, per_pair)
     rng = np.random.default_rng(seed)
     return Transitions.concat([real.take(rng.permutation(len(real))), aug.take(rng.permutation(len(aug)))])
 

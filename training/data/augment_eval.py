@@ -20,13 +20,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import zlib
 from pathlib import Path
 
 import numpy as np
 from facemotion_runtime.srvf import resample_track
 from tqdm.auto import tqdm
 
-from .augment import augment, augmented_transitions, format_counts, mean_landmark_distance, real_transitions
+from .augment import (
+    augmented_transitions,
+    format_counts,
+    mean_landmark_distance,
+    real_transitions,
+    select_closest,
+)
 from .dataset import FaceData, Take
 from .transitions import Transitions
 
@@ -75,8 +82,10 @@ def _path_error(truth: np.ndarray, cand: np.ndarray, dense: int = 300) -> float:
 def compare(aug: Transitions, truth: FaceData) -> dict:
     """Errors (mm) of augmented vs linear-baseline transitions against the true ones (see module doc)."""
     mm = aug.tracks_mm()
-    where = {(s, int(a), int(b)): i for i, (s, a, b) in enumerate(zip(aug.subject, aug.start, aug.end))
-             if aug.origin[i] == "augmented"}
+    where: dict[tuple[str, int, int], list[int]] = {}
+    for i, key in enumerate(zip(aug.subject.tolist(), aug.start.tolist(), aug.end.tolist())):
+        if aug.origin[i] == "augmented":
+            where.setdefault(key, []).append(i)
     rows: dict[str, list[float]] = {f"{m}_{e}": [] for m in ("augmented", "linear") for e in ("frame", "path", "mid")}
     rows["apex_distance"] = []
     tau = np.linspace(0.0, 1.0, FRAMES)[:, None, None]
@@ -87,15 +96,16 @@ def compare(aug: Transitions, truth: FaceData) -> dict:
         if key not in where:
             continue
         gt = resample_track(take.vertices.astype(np.float64), FRAMES)
-        cand = mm[where[key]]
-        lin = cand[0] + tau * (cand[-1] - cand[0])  # same apex ends as the augmentation
-        for name, c in (("augmented", cand), ("linear", lin)):
-            rows[f"{name}_frame"].append(float(mean_landmark_distance(gt, c).mean()))
-            rows[f"{name}_path"].append(_path_error(gt, c))
-            rows[f"{name}_mid"].append(float(mean_landmark_distance(gt[FRAMES // 2], c[FRAMES // 2])))
-        rows["apex_distance"].append(float(mean_landmark_distance(gt[0], gt[-1])))
+        for i in where[key]:  # several candidates per subject/pair with cross-subject augmentation
+            cand = mm[i]
+            lin = cand[0] + tau * (cand[-1] - cand[0])  # same apex ends as the augmentation
+            for name, c in (("augmented", cand), ("linear", lin)):
+                rows[f"{name}_frame"].append(float(mean_landmark_distance(gt, c).mean()))
+                rows[f"{name}_path"].append(_path_error(gt, c))
+                rows[f"{name}_mid"].append(float(mean_landmark_distance(gt[FRAMES // 2], c[FRAMES // 2])))
+            rows["apex_distance"].append(float(mean_landmark_distance(gt[0], gt[-1])))
     out = {k: {"mean": float(np.mean(v)), "median": float(np.median(v))} for k, v in rows.items() if v}
-    out["pairs_compared"] = len(rows["apex_distance"])
+    out["pairs_compared"] = len(rows["apex_distance"])  # (true transition, candidate) pairs
     return out
 
 
@@ -143,35 +153,53 @@ def plot(aug: Transitions, truth: FaceData, path: Path, n: int = 3, per: int = 5
     return path
 
 
+def cached_synth(rig_name: str, n_subjects: int, labels: list[str], seed: int = 0) -> tuple[FaceData, FaceData]:
+    """:func:`synth_landmark_data`, cached (landmarks only, a few MB) under ``<cache>/augment_eval/``."""
+    from .rig_files import cache_dir
+    from .synth.presets import SYNTH_VERSION, get_rig, rig_hash
+
+    rig = get_rig(rig_name)
+    key = f"{rig.name}-{rig_hash(rig)}-v{SYNTH_VERSION}-{n_subjects}-{len(labels)}-{zlib.crc32(' '.join(labels).encode())}-{seed}"
+    folder = cache_dir() / "augment_eval"
+    paths = folder / f"{key}-takes.npz", folder / f"{key}-truth.npz"
+    if all(p.is_file() for p in paths):
+        return FaceData.load(paths[0]), FaceData.load(paths[1])
+    data, truth = synth_landmark_data(rig, n_subjects, labels, seed)
+    data.save(paths[0])
+    truth.save(paths[1])
+    return data, truth
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--rig", default="ict", help="'ict' or 'ours' (training.data.synth.presets.get_rig)")
     p.add_argument("--subjects", type=int, default=12)
     p.add_argument("--labels", default="coma", choices=("coma", "emotions"))
-    p.add_argument("--keep", type=float, default=0.5, help="keep_fraction of the selection")
+    p.add_argument("--keep", type=float, default=0.5, help="keep_fraction of the own-subject selection")
+    p.add_argument("--cross-keep", type=float, default=0.355,
+                   help="keep_fraction of the cross-subject selection (0.355 of 19,008 ~ the paper's 6,740)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="docs/results/augment_transitions.json")
     p.add_argument("--figure", default="docs/img/augment_transitions.png")
     args = p.parse_args(argv)
     from .recipes import COMA_LABELS, EMOTION_LABELS
-    from .synth.presets import get_rig
 
     labels = COMA_LABELS if args.labels == "coma" else EMOTION_LABELS
-    rig = get_rig(args.rig)
-    data, truth = synth_landmark_data(rig, args.subjects, labels, args.seed)
+    data, truth = cached_synth(args.rig, args.subjects, labels, args.seed)
     real, _ = real_transitions(data, labels)
-    every = augmented_transitions(real)
-    kept = augment(data, labels, keep_fraction=args.keep, seed=args.seed)
-    print(format_counts(kept).split("\n")[0])
-    result = {
-        "rig": rig.name, "labels": args.labels, "subjects": args.subjects, "seed": args.seed,
-        "keep_fraction": args.keep, "real": int(len(real)), "augmented_all": int(len(every)),
-        "augmented_kept": int(np.sum(kept.origin == "augmented")), "training_set": int(len(kept)),
-        "all_augmented_vs_truth_mm": compare(every, truth), "kept_augmented_vs_truth_mm": compare(kept, truth),
-    }
+    result: dict = {"rig": args.rig, "labels": args.labels, "subjects": args.subjects, "seed": args.seed,
+                    "real": int(len(real)), "true_transitions": len(truth.takes)}
+    for mode, cross, keep in (("own", False, args.keep), ("cross_subject", True, args.cross_keep)):
+        every = augmented_transitions(real, cross_subject=cross)
+        kept = select_closest(every, keep)
+        print(mode, format_counts(Transitions.concat([real, kept])).split("\n")[0])
+        result[mode] = {"keep_fraction": keep, "augmented_all": int(len(every)), "augmented_kept": int(len(kept)),
+                        "training_set": int(len(real) + len(kept)),
+                        "all_vs_truth_mm": compare(every, truth), "kept_vs_truth_mm": compare(kept, truth)}
+        if not cross:
+            plot(every, truth, Path(args.figure))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
-    plot(every, truth, Path(args.figure))
     print(json.dumps(result, indent=1))
     return result
 
