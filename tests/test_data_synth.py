@@ -240,3 +240,24 @@ def test_ict_takes_and_transfer():
     db = synth.pose(b, w, None)[0] - synth.neutral(b)
     rel = np.linalg.norm(da - db) / np.linalg.norm(da)
     assert 0.02 < rel < 0.5
+
+
+def test_transfer_breaks_linearity(rig):
+    from training.data.synth import linearity
+
+    labels = ["eyebrow", "high_smile", "mouth_extreme", "mouth_side"]
+    kw = dict(seed=0, frame_step=12, progress=False, noise_mm=0.0)
+    errs = {}
+    for transfer in (True, False):
+        train = linearity.displacements(synthesise(rig, [0, 1, 2, 3], labels, transfer=transfer, **kw))
+        test = linearity.displacements(synthesise(rig, [4, 5], labels, transfer=transfer, **kw))
+        errs[transfer] = linearity.pca_errors(train, test, [38, len(train)])
+    k = max(errs[True])
+    assert errs[False][k][1] < 1e-3  # linear: the training subjects' span holds every subject
+    assert errs[True][k][1] > 10 * errs[False][k][1] and errs[True][k][1] > 3 * errs[True][k][0]
+
+
+def test_emotions_preset_on_toy(rig):
+    data = build_preset("emotions", rig, frame_step=10, progress=False)
+    assert len(data.subjects) == PRESETS["emotions"].subjects and len(data.takes) == 7 * len(data.subjects)
+    assert data.labels == sorted(["neutral", "angry", "disgust", "fear", "happy", "sad", "surprise"])
