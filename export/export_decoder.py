@@ -41,10 +41,10 @@ def write_face(path: str | os.PathLike, neutral: np.ndarray, faces: np.ndarray) 
 def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike,
                               face: str | os.PathLike | None = None) -> Path:
     """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``)."""
-    from training.s2d.decoder import load_decoder
+    from training.s2d.checkpoint import decoder_from_checkpoint, load_checkpoint
 
-    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    module = load_decoder(checkpoint)
+    ckpt = load_checkpoint(checkpoint)
+    module = decoder_from_checkpoint(ckpt)
     faces = np.asarray(ckpt["faces"], dtype=np.int64)
     n = int(ckpt["num_vertices"])
     topo = str(ckpt.get("topology_hash") or faces_hash(faces, n))

@@ -45,14 +45,14 @@ def export_generator(module: torch.nn.Module, path: str | os.PathLike, *, labels
 
 def export_generator_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike) -> Path:
     """Export a ``training.gan`` checkpoint."""
-    from training.gan import load_generator
+    from training.gan.train import load_checkpoint, load_generator
 
-    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    module = load_generator(checkpoint)
+    ckpt = load_checkpoint(checkpoint)
+    module = load_generator(ckpt)
     labels = [str(s) for s in ckpt["labels"]]
     protos = np.asarray(ckpt["prototypes"], dtype=np.float64)
-    return export_generator(module, path, labels=labels, prototypes=protos,
-                            frames=int(ckpt.get("frames", 30)), latent_dim=int(ckpt.get("latent_dim", 128)),
+    return export_generator(module, path, labels=labels, prototypes=protos, frames=30,
+                            latent_dim=int(ckpt["model_config"].get("noise_dim", 128)),
                             training_data=str(ckpt.get("data_source", "")),
                             training_command=str(ckpt.get("train_command", "")))
 
