@@ -55,9 +55,9 @@ class S2DLoss(nn.Module):
         diff = (pred - target).abs()
         dr = diff.mean()
         if self.mode == "dr":
-            return self.beta1 * dr, {"dr": float(dr), "pr": 0.0}
+            return self.beta1 * dr, {"dr": float(dr.detach()), "pr": 0.0}
         pr = (diff * self.weights).mean()
-        return self.beta1 * dr + self.beta2 * pr, {"dr": float(dr), "pr": float(pr)}
+        return self.beta1 * dr + self.beta2 * pr, {"dr": float(dr.detach()), "pr": float(pr.detach())}
 
 
 def vertex_error_mm(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
