@@ -1,0 +1,256 @@
+"""The S2D-Dec evaluation of the paper (Tables 1-4, Figs. 4-5) on synthetic CoMA-like / emotion data.
+
+    python -m training.s2d.evaluate [--quick] [--rigs ours,ict] --out docs/
+
+For each rig: expression- and identity-independent k-fold cross-validation on ``coma-like``; a
+2-expression and a 10-identity hold-out on ``emotions``; on one rig (the first) the cross-set test
+(train on coma-like, test on emotions, and back), the transfer of a talking track to unseen subjects
+(models trained on all of coma-like) and the loss ablation (Table 4, on expression fold 1). Methods:
+S2D-Dec, PCA-38, PCA-220, DL-3DMM, Neural3DMM (see :mod:`training.s2d.methods`). Errors: mean ± std of
+the per-vertex Euclidean error in mm over all test frames x vertices, pooled over folds.
+Writes ``<out>/s2d.md``, ``<out>/results/s2d.json`` (``{rig: {protocol: {method: {mean_mm, std_mm}}}}``)
+and ``<out>/img/s2d_{cumulative,heatmap}_<rig>.png``; partial results are written after every protocol.
+Checkpoints live in the cache dir (``$FACEMOTION_CACHE``) and are deleted after evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.data.dataset import FaceData
+
+from . import protocols as P
+from .frames import frame_set
+from .methods import make_factories
+from .metrics import ErrorStats, evaluate_method
+
+
+@dataclass
+class Settings:
+    """What one evaluation run does (the defaults are the full run)."""
+
+    rigs: tuple[str, ...] = ("ours", "ict")
+    quick: bool = False
+    folds: int = 4
+    max_folds: dict = field(default_factory=dict)  # rig -> run only the first n folds of each k-fold
+    coma_step: int = 6  # frame sub-sampling of coma-like
+    emo_step: int = 12  # frame sub-sampling of emotions
+    seed: int = 0
+    s2d_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 3.0})
+    n3dmm_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 2.0})
+    dl_atoms: int = 220
+    dl_iter: int = 5
+    methods: tuple[str, ...] = ("S2D-Dec", "PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM")
+    extras_rig: str | None = None  # cross / transfer / ablation on this rig (default: the first)
+    transfer_targets: int = 8
+    data: str = "preset"  # "preset" (the synthesiser) or "toy" (training.s2d.toy, for tests)
+    command: str = ""
+    notes: str = ""  # discussion paragraph for docs/s2d.md (from --notes FILE)
+
+
+def quick_settings(rigs: tuple[str, ...] = ("ours",), data: str = "preset") -> Settings:
+    """CI-sized: tiny data, 2-fold (first fold only), a few seconds of training per model."""
+    return Settings(rigs=rigs, quick=True, folds=2, max_folds={r: 1 for r in rigs}, coma_step=40, emo_step=60,
+                    s2d_config={"epochs": 2, "channels": (16, 16, 8, 8, 8), "max_minutes": 0.05},
+                    n3dmm_config={"epochs": 2, "max_steps": 20, "enc": (4, 8, 8, 8), "dec": (8, 8, 8, 8, 4)},
+                    dl_atoms=16, dl_iter=2, transfer_targets=2, data=data)
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def load_sets(rig: str, s: Settings) -> tuple[FaceData, FaceData]:
+    """(coma-like, emotions) of a rig, sub-sampled (quick: a few subjects / labels)."""
+    if s.data == "toy":
+        from .toy import toy_data
+
+        return toy_data(6, 6, 10, seed=s.seed), toy_data(8, 4, 10, seed=s.seed + 1)
+    from training.data.synth.presets import cached_preset, get_preset, get_rig
+
+    if s.quick:  # a few subjects and labels of each preset, synthesised directly (not cached)
+        from training.data.synth.generate import synthesise
+
+        r = get_rig(rig)
+        sets = []
+        for name, n, labels, step in (("coma-like", 4, ["neutral", "high_smile", "mouth_open", "eyebrow"],
+                                       s.coma_step), ("emotions", 6, ["neutral", "happy", "surprise", "sad"],
+                                                      s.emo_step)):
+            pre = get_preset(name)
+            sets.append(synthesise(r, n, labels, {k: pre.recipes[k] for k in labels}, seed=s.seed,
+                                   frame_step=step, progress=False, source=f"synth:{name}:{rig}:quick"))
+        return sets[0], sets[1]
+    coma = cached_preset("coma-like", rig, seed=s.seed, frame_step=s.coma_step, progress=False)
+    emo = cached_preset("emotions", rig, seed=s.seed, frame_step=s.emo_step, progress=False)
+    return coma, emo
+
+
+def run_splits(splits: list[P.Split], factories: dict, label: str, trained: dict | None = None,
+               keep: dict | None = None) -> tuple[dict[str, ErrorStats], dict]:
+    """Pooled errors of each method over the splits; ``info`` holds fold names, timings, fit details
+    and (``first``) each method's errors on the first split alone."""
+    pooled: dict[str, ErrorStats] = {}
+    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}}
+    for i, sp in enumerate(splits):
+        fs = frame_set(sp.test)
+        n_train = sum(len(t.vertices) for t in sp.train.takes)
+        info["splits"].append(f"{sp.name}: {n_train} train / {len(fs)} test frames")
+        for name, make in factories.items():
+            t0 = time.time()
+            method = make().fit(sp.train)
+            fit_s = time.time() - t0
+            st = evaluate_method(method, fs)
+            pooled[name] = st if name not in pooled else pooled[name].merge(st)
+            if i == 0:
+                info["first"][name] = st
+            info["seconds"][name] = info["seconds"].get(name, 0.0) + time.time() - t0
+            det = {k: getattr(method, k) for k in ("k99_", "lam_", "n_components_", "retained_", "steps_")
+                   if getattr(method, k, None) is not None}
+            if getattr(method, "log_", ""):
+                det["epochs"] = sum(1 for ln in method.log_.splitlines() if ln.startswith("epoch"))
+            info["details"].setdefault(name, []).append(det)
+            _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm (fit {fit_s:.0f} s)")
+            if keep is not None:
+                keep[name] = method
+    return pooled, info
+
+
+def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
+    """All protocols of one rig into ``state`` (``results``, ``stats``, ``info``); writes after each."""
+    from .report import write_outputs
+
+    t_rig = time.time()
+    coma, emo = load_sets(rig, s)
+    hierarchy = None
+    if "Neural3DMM" in s.methods:
+        from .hierarchy import build_hierarchy
+
+        template = np.mean([coma.neutrals[k] for k in coma.subjects], axis=0)
+        hierarchy = build_hierarchy(template, coma.faces)
+    factories = make_factories(s, hierarchy, include=s.methods)
+    state.setdefault("mesh", {})[rig] = (np.mean([coma.neutrals[k] for k in coma.subjects], axis=0), coma.faces)
+    nf = s.max_folds.get(rig)
+    res, stats, info = state["results"].setdefault(rig, {}), state["stats"].setdefault(rig, {}), \
+        state["info"].setdefault(rig, {})
+    info["data"] = (f"coma-like: {len(coma.subjects)} subjects x {len(coma.labels)} labels, "
+                    f"{sum(len(t.vertices) for t in coma.takes)} frames (frame_step {s.coma_step}); emotions: "
+                    f"{len(emo.subjects)} subjects x {len(emo.labels)} labels, "
+                    f"{sum(len(t.vertices) for t in emo.takes)} frames (frame_step {s.emo_step}); "
+                    f"{coma.num_vertices} vertices")
+    plan = [("expression", lambda: P.expression_folds(coma, s.folds)[:nf], coma),
+            ("identity", lambda: P.identity_folds(coma, s.folds)[:nf], coma),
+            ("expression_holdout", lambda: [P.expression_holdout(emo, 2, s.seed)], emo),
+            ("identity_holdout", lambda: [P.identity_holdout(emo, 10, s.seed)], emo)]
+    extras = rig == (s.extras_rig or s.rigs[0])
+    for i, (proto, make_splits, _) in enumerate(plan):
+        stats[proto], info[proto] = run_splits(make_splits(), factories, f"{rig}/{proto}")
+        res[proto] = {m: st.summary() for m, st in stats[proto].items()}
+        write_outputs(state, s, out, figures=i in (0, len(plan) - 1))
+    if extras:
+        trained: dict = {}
+        stats["cross"], info["cross"] = run_splits([P.Split("train coma-like, test emotions", coma, emo)],
+                                                   factories, f"{rig}/cross", keep=trained)
+        res["cross"] = {m: st.summary() for m, st in stats["cross"].items()}
+        write_outputs(state, s, out, figures=False)
+        _transfer(rig, s, trained, res, stats, info)
+        del trained
+        write_outputs(state, s, out, figures=False)
+        stats["cross_reverse"], info["cross_reverse"] = run_splits(
+            [P.Split("train emotions, test coma-like", emo, coma)], factories, f"{rig}/cross_reverse")
+        res["cross_reverse"] = {m: st.summary() for m, st in stats["cross_reverse"].items()}
+        write_outputs(state, s, out, figures=False)
+        _ablation(rig, s, coma, res, stats, info)
+    info["seconds"] = time.time() - t_rig
+    write_outputs(state, s, out)
+
+
+def _transfer(rig: str, s: Settings, trained: dict, res: dict, stats: dict, info: dict) -> None:
+    from training.data.synth.presets import get_rig
+
+    from .talking import transfer_set
+
+    if s.data == "toy":
+        return
+    targets = tuple(range(901, 901 + s.transfer_targets))
+    fs = transfer_set(get_rig(rig), source=900, targets=targets, seed=s.seed, frames=60 if s.quick else 120)
+    stats["transfer"] = {name: evaluate_method(m, fs) for name, m in trained.items()}
+    res["transfer"] = {m: st.summary() for m, st in stats["transfer"].items()}
+    info["transfer"] = {"splits": [f"talking track of synthetic subject 900 -> subjects {targets[0]}-{targets[-1]}"
+                                   f" ({len(fs)} frames), models trained on all of coma-like"]}
+    for name, st in stats["transfer"].items():
+        _log(f"{rig}/transfer | {name}: {st.mean:.3f} ± {st.std:.3f} mm")
+
+
+def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, info: dict) -> None:
+    if "S2D-Dec" not in s.methods:
+        return
+    from .methods import S2DMethod
+
+    split = P.expression_folds(coma, s.folds)[0]
+    names = {"dr": "L_dr only", "dr+pr": "L_dr + L_pr (no weights)", "dr+wpr": "L_dr + L_pr (weighted)"}
+    facs = {names[mode]: (lambda mode=mode: S2DMethod(names[mode], **{**s.s2d_config, "loss": mode}))
+            for mode in ("dr", "dr+pr")}
+    stats["ablation"], info["ablation"] = run_splits([split], facs, f"{rig}/ablation")
+    # the weighted-L_pr model is S2D-Dec of expression fold 1 (same split and settings), not retrained
+    first = info.get("expression", {}).get("first", {}).get("S2D-Dec")
+    if first is not None:
+        stats["ablation"][names["dr+wpr"]] = first
+    res["ablation"] = {m: st.summary() for m, st in stats["ablation"].items()}
+    info["ablation"]["splits"].append("L_dr + L_pr (weighted) = S2D-Dec of that fold in the expression protocol")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="S2D-Dec evaluation (paper Tables 1-4, Figs. 4-5).")
+    p.add_argument("--quick", action="store_true", help="CI-sized run: tiny data, one fold, seconds of training")
+    p.add_argument("--rigs", default=None, help="comma-separated rigs (ours, ict); default ours,ict (quick: ours)")
+    p.add_argument("--out", default="docs", help="output folder (s2d.md, results/s2d.json, img/)")
+    p.add_argument("--max-folds", default="", help="e.g. 'ict=2': run only the first folds of a rig's k-folds")
+    p.add_argument("--methods", default=None, help="comma-separated subset of the methods")
+    p.add_argument("--toy", action="store_true", help="use the built-in toy data instead of the synthesiser")
+    p.add_argument("--notes", default=None, help="a markdown file: the discussion paragraph of s2d.md")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite the outputs from the cached results of an earlier run with the same settings")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    rigs = tuple(a.rigs.split(",")) if a.rigs else (("ours",) if a.quick else ("ours", "ict"))
+    s = quick_settings(rigs, "toy" if a.toy else "preset") if a.quick else Settings(rigs=rigs)
+    if a.toy:
+        s.data = "toy"
+    for item in filter(None, a.max_folds.split(",")):
+        rig, n = item.split("=")
+        s.max_folds[rig] = int(n)
+    if a.methods:
+        s.methods = tuple(a.methods.split(","))
+    s.command = "python -m training.s2d.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
+    if a.notes:
+        s.notes = Path(a.notes).read_text().strip()
+    out = Path(a.out)
+    state: dict = {"results": {}, "stats": {}, "info": {}, "mesh": {}, "settings": asdict(s),
+                   "started": time.time()}
+    if a.report_only:
+        from .report import merged_state, write_outputs
+
+        cached = merged_state(state, rigs)
+        for k in ("results", "stats", "info", "mesh"):
+            state[k] = {r: cached[k][r] for r in rigs if r in cached[k]}
+        if not state["results"]:
+            print("no cached results for these settings; run the evaluation first", file=sys.stderr)
+            return 1
+        state["settings"]["command"] = cached["settings"].get("command", s.command) if "settings" in cached else s.command
+        write_outputs(state, s, out)
+        return 0
+    for rig in rigs:
+        evaluate_rig(rig, s, out, state)
+    _log(f"done in {time.time() - state['started']:.0f} s; wrote {out / 's2d.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
