@@ -51,7 +51,8 @@ def _smoothstep(e0, e1, v):
 
 def _nose(x, y, sh: FaceShape):
     """Bridge from the nasion to the tip, the tip, the alae and the columella."""
-    tip_y = -34.0 - sh.nose_length
+    y = 4.0 + (y - 4.0) * 38.0 / (38.0 + sh.nose_length)  # a longer nose: the profile stretched down
+    tip_y = -34.0
     knots_y = np.array([-48.0, -45.0, tip_y - 4, tip_y, tip_y + 6, -14.0, -4.0, 4.0, 12.0])
     knots_h = np.array([0.0, 2.5, 17.0, 24.0, 22.5, 15.5, 9.5, 6.5, 0.0]) * sh.nose_projection
     ridge = np.interp(y, knots_y, knots_h)
@@ -70,8 +71,8 @@ def _eyes(x, y, sh: FaceShape):
     for side in (-1, 1):
         cx = side * EYE_X
         h = h - (9.5 + sh.eye_depth) * _g(x, y, cx + side * 1.5, EYE_Y + 1, 16.0, 12.0)
-        r2 = ((x - cx) / 16.5) ** 2 + ((y - EYE_Y - 0.5) / 13.0) ** 2
-        h = h + 8.5 * np.sqrt(np.clip(1 - r2, 0, 1)) ** 1.3
+        r2 = ((x - cx) / 20.0) ** 2 + ((y - EYE_Y - 0.5) / 16.0) ** 2
+        h = h + 9.0 * np.clip(1 - r2, 0, 1) ** 1.2  # the eyeball under the lids
         h = h - 1.0 * _g(x, y, cx - side * 1.0, EYE_Y + 9.5, 10.0, 1.6)  # upper-lid crease
         h = h + 1.2 * _g(x, y, cx, EYE_Y - 9.0, 10.0, 3.0)  # lower-lid bag
         h = h - 2.0 * _g(x, y, side * 15.5, EYE_Y + 1.0, 3.5, 4.0)  # inner canthus
@@ -151,6 +152,8 @@ def _proportions(p: np.ndarray, sh: FaceShape) -> np.ndarray:
     """Global proportions: width, height, depth, jaw width, forehead slope."""
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
     jaw = _smoothstep(-35.0, -80.0, y)
+    mouth = np.exp(-0.5 * ((x / 32.0) ** 2 + ((y - MOUTH_Y) / 14.0) ** 2)) * _smoothstep(20.0, 50.0, z)
+    x = x * (1 + (sh.mouth_width - 1) * mouth)
     x = x * sh.width * (1 + (sh.jaw_width - 1) * jaw)
     top = _smoothstep(10.0, 70.0, y)
     z = z * sh.depth - sh.forehead * top * _smoothstep(0.0, 60.0, z)

@@ -18,8 +18,8 @@ from .surface import Grid
 # (parameter, one standard deviation)
 ANATOMICAL = [
     ("width", 0.045), ("height", 0.04), ("depth", 0.035), ("jaw_width", 0.06), ("chin", 2.0),
-    ("chin_height", 2.5), ("nose_length", 2.5), ("nose_projection", 0.12), ("nose_width", 0.1),
-    ("brow", 1.3), ("lips", 0.22), ("cheeks", 1.8), ("eye_depth", 1.5), ("forehead", 3.0),
+    ("chin_height", 3.0), ("nose_length", 1.6), ("nose_projection", 0.12), ("nose_width", 0.07),
+    ("brow", 1.3), ("lips", 0.3), ("cheeks", 1.8), ("eye_depth", 1.5), ("forehead", 3.0),
     ("mouth_width", 0.06),
 ]
 RANDOM_MODES = 5

@@ -48,7 +48,7 @@ EYE_HALF = 14.5  # half the eye-opening width
 MOUTH_Y = -62.0  # the lip line
 MOUTH_HALF = 24.5  # half the mouth width
 LID_UPPER, LID_LOWER = 6.0, 3.6  # neutral opening of the lids above / below the lid line (mm)
-LID_REACH_UP, LID_REACH_DOWN = 15.0, 11.0  # how far up / down the lid warp reaches
+LID_REACH_UP, LID_REACH_DOWN = 19.0, 11.0  # how far up / down the lid warp reaches
 
 
 @dataclass(frozen=True)
