@@ -1,0 +1,1 @@
+"""The facemotion performance benchmark: ``python -m benchmarks.run [--quick]`` (see docs/performance.md)."""

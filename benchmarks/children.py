@@ -1,0 +1,88 @@
+"""Measurements that need a fresh process: cold start and peak RSS. Prints one JSON line.
+
+    python -m benchmarks.children cold --models DIR --threads 1
+    python -m benchmarks.children rss --models DIR --threads 1 --frames 600 --mode stream|memory|load
+
+Only the standard library is imported before the clock starts, so ``cold`` times ``import
+facemotion_runtime`` + ``FaceMotion.load()`` + the first ``generate`` of one 30-frame transition.
+``rss`` reports the peak resident set (``VmHWM``, MB; see :func:`_maxrss_mb`) after generating ``frames`` frames: ``memory``
+builds the whole :class:`Sequence` (``generate``), ``stream`` writes a ``.glb`` chunk by chunk
+(``generate_to``), ``load`` only loads the models and runs the sessions once (the floor).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+
+def _maxrss_mb() -> float:
+    """Peak RSS of this process in MB: ``VmHWM`` from /proc (``ru_maxrss`` where /proc is absent).
+
+    ``ru_maxrss`` alone is wrong for a fresh child on Linux: it keeps the high-water mark of the
+    forked parent across ``exec`` (a 900 MB benchmark parent made every child read 900 MB).
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def cold(models: str, threads: int) -> dict:
+    t0 = time.perf_counter()
+    import facemotion_runtime  # noqa: F401
+
+    t1 = time.perf_counter()
+    from facemotion_runtime import FaceMotion
+
+    fm = FaceMotion.load(models, threads=threads)
+    t2 = time.perf_counter()
+    seq = fm.generate(fm.labels[:2], seed=0, frames=30)
+    t3 = time.perf_counter()
+    return {"import_s": t1 - t0, "load_s": t2 - t1, "first_generate_s": t3 - t2, "cold_start_s": t3 - t0,
+            "frames": seq.num_frames, "maxrss_mb": _maxrss_mb()}
+
+
+def rss(models: str, threads: int, frames: int, mode: str) -> dict:
+    from facemotion_runtime import FaceMotion
+
+    fm = FaceMotion.load(models, threads=threads)
+    transitions = max(1, math.ceil((frames - 1) / 29))
+    labels = (fm.labels * (transitions + 1))[:transitions + 1]
+    t0 = time.perf_counter()
+    if mode == "load":
+        n = fm.generate(labels[:2], seed=0).num_frames
+    elif mode == "memory":
+        n = fm.generate(labels, seed=0).num_frames
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = fm.generate_to(Path(tmp) / "out.glb", labels, seed=0)
+            size = path.stat().st_size
+        n = transitions * 29 + 1
+        return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb(),
+                "glb_mb": size / 1e6}
+    return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("what", choices=["cold", "rss"])
+    ap.add_argument("--models", required=True)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
+    a = ap.parse_args(argv)
+    out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,146 @@
+"""``docs/performance.md`` and ``docs/img/perf_*.png`` from the results of :func:`benchmarks.run.run`.
+
+Every number in the page comes from the results dict (so from ``docs/results/performance.json``); the
+prose around them only says how to read them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _f(x, nd: int = 1) -> str:
+    return "n/a" if x is None else f"{x:,.{nd}f}"
+
+
+def _plots(r: dict, img: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img.mkdir(parents=True, exist_ok=True)
+    names = []
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6), dpi=90)
+    for face, d in r["decoder"].items():
+        for t, rows in d["by_threads"].items():
+            b = [row["batch"] for row in rows]
+            ax[0].plot(b, [row["frames_per_s"] for row in rows], "o-", label=f"{face}, {t} thr")
+            if "fast_graph_frames_per_s" in rows[0]:
+                ax[0].plot(b, [row["fast_graph_frames_per_s"] for row in rows], "x--", label=f"{face}, {t} thr, FastS2D")
+            ax[1].plot(b, [row["fraction_of_sgemm_peak"] for row in rows], "o-", label=f"{face}, {t} thr")
+    for a, title in zip(ax, ("decoder frames/s", "decoder GFLOP/s / sgemm peak")):
+        a.set_xscale("log")
+        a.set_yscale("log" if a is ax[0] else "linear")
+        a.set_xlabel("batch (frames)")
+        a.set_title(title)
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(img / "perf_decoder_batch.png")
+    plt.close(fig)
+    names.append("perf_decoder_batch.png")
+
+    fig, ax = plt.subplots(1, 3, figsize=(12, 3.4), dpi=90)
+    fs = r["frame_scaling"]
+    ax[0].plot([x["frames"] for x in fs], [x["median_ms"] for x in fs], "o-")
+    ax[0].set(xlabel="frames", ylabel="ms", title="generate() time vs frames (1 thread)")
+    for mode, style in (("memory", "o-"), ("stream", "s--")):
+        rows = r["rss"][mode]
+        ax[1].plot([x["frames"] for x in rows], [x["maxrss_mb"] for x in rows], style, label=mode)
+    if r["rss"]["load"]:
+        ax[1].axhline(r["rss"]["load"]["maxrss_mb"], color="gray", lw=0.8, label="models loaded + 1 transition")
+    ax[1].set(xlabel="frames", ylabel="peak RSS (MB)", title="peak RSS vs frames")
+    ax[1].legend(fontsize=7)
+    faces = [(f["vertices"], r["transition"][f["name"]]) for f in r["faces"]]
+    for t in r["threads"]:
+        ax[2].plot([v for v, _ in faces], [tr[str(t)]["api"]["median_ms"] for _, tr in faces], "o-", label=f"API, {t} thr")
+        ax[2].plot([v for v, _ in faces], [tr[str(t)]["torch_eager"]["median_ms"] for _, tr in faces], "x--",
+                   label=f"torch eager, {t} thr")
+    ax[2].set(xlabel="vertices", ylabel="ms", title="30-frame transition vs vertices", xscale="log", yscale="log")
+    ax[2].legend(fontsize=7)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(img / "perf_scaling.png")
+    plt.close(fig)
+    names.append("perf_scaling.png")
+    return names
+
+
+def write_report(r: dict, md: Path, img: Path) -> Path:
+    """Write the page and its plots; returns the page path."""
+    plots = _plots(r, img)
+    m = r["machine"]
+    main = r["faces"][0]
+    L = ["# Performance", "",
+         f"Measured by `{m['command'].strip()}` (writes `docs/results/performance.json`, this page and "
+         "`docs/img/perf_*.png`), everything side by side in one run on one machine:", "",
+         f"- CPU: {m['cpu_model']}, {m['logical_cpus']} logical CPUs ({m['usable_cpus']} usable); {m['platform']}",
+         f"- Python {m['python']}, numpy {m['numpy']}, onnxruntime {m['onnxruntime']}, torch {m['torch']}, "
+         f"trimesh {m['trimesh']}",
+         f"- load average before / after: {r['loadavg_before_after'][0][0]:.1f} / {r['loadavg_before_after'][1][0]:.1f} "
+         "(the machine is shared; medians and side-by-side ratios are what to read, absolute times vary with load)",
+         f"- run took {r['elapsed_s']:.0f} s", "",
+         "Faces and models:", ""]
+    L += [f"- **{f['name']}** ({f['vertices']:,} vertices): {f['note']}" for f in r["faces"]]
+    L += ["", "## Goals", "", "| goal | target | measured | met |", "|---|---|---|---|"]
+    for k, g in r["goals"].items():
+        met = "n/a" if g["met"] is None else ("yes" if g["met"] else "**no**")
+        L.append(f"| {k} | {g['goal']} | {_f(g['value'], 2)} | {met} |")
+    L += ["", "## One 30-frame transition, end to end", "",
+          "`api` = `FaceMotion.generate([a, b])` (generator, SRVF integration, decoder, displacement, Sequence); "
+          "`ort_stages` = the same stages on the ONNX files; `torch_eager` = the torch generator + the same numpy "
+          "SRVF + the torch decoder (same weights as the ONNX files); `fast` = `ort_stages` with the decoder exported "
+          "as `benchmarks.fast_decoder.FastS2D` (same function). Median ms over the repeats (frames/s = 30 / median).", "",
+          "| face | threads | api ms | ort_stages ms | fast ms | torch eager ms | api frames/s | speed-up vs torch |",
+          "|---|---|---|---|---|---|---|---|"]
+    for f in r["faces"]:
+        for t, v in r["transition"][f["name"]].items():
+            fast = v.get("ort_stages_fast_decoder", {}).get("median_ms")
+            L.append(f"| {f['name']} ({f['vertices']:,}) | {t} | {_f(v['api']['median_ms'])} | "
+                     f"{_f(v['ort_stages']['median_ms'])} | {_f(fast)} | {_f(v['torch_eager']['median_ms'])} | "
+                     f"{_f(v['api']['frames_per_s'], 0)} | {_f(v['speedup_vs_torch'], 2)}x |")
+    d = r["decoder"][main["name"]]
+    L += ["", "## Decoder throughput, FLOPs and the sgemm peak", "",
+          f"FLOPs per frame ({main['name']}): {_f(d['flops_per_frame_onnx']['total'] / 1e6)} M counted from the ONNX "
+          f"graph (MatMul/Gemm 2 x MACs: {_f(d['flops_per_frame_onnx']['matmul'] / 1e6)} M, element-wise "
+          f"{_f(d['flops_per_frame_onnx']['elementwise'] / 1e6)} M); the model's own `flops_per_frame()`: "
+          f"{_f((d['flops_per_frame_model'] or 0) / 1e6)} M. sgemm peak (numpy float32 "
+          f"{r['sgemm']['1']['n']}x{r['sgemm']['1']['n']} matmul, threadpoolctl): " +
+          ", ".join(f"{_f(v['peak_gflops'])} GFLOP/s on {t} thread(s)" for t, v in r["sgemm"].items()) + ".", "",
+          "| face | threads | batch | ms | frames/s | GFLOP/s | fraction of sgemm peak | FastS2D frames/s |",
+          "|---|---|---|---|---|---|---|---|"]
+    for face, dd in r["decoder"].items():
+        for t, rows in dd["by_threads"].items():
+            for row in rows:
+                L.append(f"| {face} | {t} | {row['batch']} | {_f(row['median_ms'], 2)} | {_f(row['frames_per_s'], 0)} | "
+                         f"{_f(row['gflops'], 2)} | {_f(row['fraction_of_sgemm_peak'], 3)} | "
+                         f"{_f(row.get('fast_graph_frames_per_s'), 0)} |")
+    p = r["decoder_profile"]
+    L += ["", f"![decoder throughput](img/{plots[0]})", "",
+          f"Where the decoder's time goes (onnxruntime profiler, batch {p['batch']}, 1 thread, "
+          f"{_f(p['kernel_ms_per_run'])} ms of kernels per run): " +
+          ", ".join(f"{k} {v:.0%}" for k, v in list(p["share_by_op"].items())[:6]) + "; slowest nodes: " +
+          ", ".join(f"`{n['node']}` {n['share']:.0%}" for n in p["slowest_nodes"]) + ".", ""]
+    L += ["## Scaling, memory, start-up, size", "",
+          "| frames | generate ms (1 thread) | ms / frame |", "|---|---|---|"]
+    L += [f"| {x['frames']} | {_f(x['median_ms'])} | {_f(x['ms_per_frame'], 2)} |" for x in r["frame_scaling"]]
+    L += ["", "Peak RSS (`VmHWM` of a fresh process, MB): models loaded + one transition "
+          f"{_f((r['rss']['load'] or {}).get('maxrss_mb'))}.", "",
+          "| frames | `generate` (whole Sequence in memory) | `generate_to(.glb)` (chunk by chunk) |", "|---|---|---|"]
+    for a, b in zip(r["rss"]["memory"], r["rss"]["stream"]):
+        L.append(f"| {a['frames']} | {_f(a['maxrss_mb'])} | {_f(b['maxrss_mb'])} |")
+    c = r["cold_start"]
+    L += ["", f"![scaling](img/{plots[1]})", "",
+          f"Cold start (fresh process, median of {len(c['runs'])}): {_f(c['median']['cold_start_s'], 3)} s = import "
+          f"{_f(c['median']['import_s'], 3)} s + `FaceMotion.load()` {_f(c['median']['load_s'], 3)} s + first "
+          f"`generate` {_f(c['median']['first_generate_s'], 3)} s (whole process incl. interpreter: "
+          f"{_f(c['median']['process_wall_s'], 3)} s).", ""]
+    w = r["wheel"]
+    if w.get("wheel_mb") is not None:
+        L += [f"Wheel: `{w['name']}` {_f(w['wheel_mb'], 2)} MB; largest members: " +
+              ", ".join(f"`{x['file']}` {_f(x['compressed_mb'], 2)} MB" for x in w["largest_members"][:3]) + ".", ""]
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text("\n".join(L) + "\n")
+    return md

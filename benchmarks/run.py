@@ -1,0 +1,117 @@
+"""The performance benchmark, one command: ``python -m benchmarks.run [--quick] [--out DIR]``.
+
+Full run: writes ``docs/results/performance.json``, ``docs/performance.md`` and ``docs/img/perf_*.png``.
+``--quick`` (< 60 s, tiny repeat counts, the small face only, no wheel build) writes to a temporary folder
+(or ``--out``) and never to ``docs/``; the smoke test uses it. Everything is measured side by side in one
+run, on this machine, with 1 and 2 threads (``--threads``). See :mod:`benchmarks.measure`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from .bench_models import REPO, setups
+from .machine import machine_info
+from .sgemm_peak import sgemm_gflops
+
+GOALS = {"transition_ms_1_thread": 20.0, "speedup_vs_torch": 3.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
+         "wheel_mb": 10.0, "rss_growth_mb_30_to_600_stream": 10.0}
+
+
+def _goals(r: dict) -> dict:
+    g = {}
+
+    def check(name: str, value, ok: bool | None) -> None:
+        g[name] = {"goal": GOALS[name], "value": value, "met": ok}
+
+    check("transition_ms_1_thread", r["transition_ms"]["1"], r["transition_ms"]["1"] < GOALS["transition_ms_1_thread"])
+    s = r["speedup_vs_torch"]["1"]
+    check("speedup_vs_torch", s, s >= GOALS["speedup_vs_torch"])
+    check("cold_start_s", r["cold_start_s"], r["cold_start_s"] < GOALS["cold_start_s"])
+    check("peak_rss_mb", r["peak_rss_mb"], r["peak_rss_mb"] < GOALS["peak_rss_mb"])
+    w = r["wheel_mb"]
+    check("wheel_mb", w, None if w is None else w < GOALS["wheel_mb"])
+    gr = r["rss_growth_mb_stream"]
+    check("rss_growth_mb_30_to_600_stream", gr, gr < GOALS["rss_growth_mb_30_to_600_stream"])
+    return g
+
+
+def run(quick: bool, out: Path, thread_counts: list[int]) -> dict:
+    from . import measure
+
+    t_start = time.time()
+    load_before = os.getloadavg()
+    reps = 3 if quick else 25
+    res: dict = {"quick": quick, "machine": machine_info(), "threads": thread_counts}
+    res["sgemm"] = {str(t): sgemm_gflops(t, n=1024 if quick else 2048, repeats=3 if quick else 7)
+                    for t in thread_counts}
+    peak = {k: v["peak_gflops"] for k, v in res["sgemm"].items()}
+    res["sgemm_peak_gflops"] = peak
+    faces = setups(include_subdivided=not quick, include_ict=not quick)
+    res["faces"] = [{"name": s.face.name, "vertices": s.face.num_vertices, "models_dir": str(s.models_dir),
+                     "note": s.note} for s in faces]
+    main = faces[0]
+    res["transition"] = {s.face.name: measure.transitions(s, thread_counts, reps, warmup=1 if quick else 2)
+                         for s in faces}
+    tr = res["transition"][main.face.name]
+    res["transition_ms"] = {t: tr[t]["api"]["median_ms"] for t in tr}
+    res["torch_eager_ms"] = {t: tr[t]["torch_eager"]["median_ms"] for t in tr}
+    res["ort_stages_ms"] = {t: tr[t]["ort_stages"]["median_ms"] for t in tr}
+    res["speedup_vs_torch"] = {t: tr[t]["speedup_vs_torch"] for t in tr}
+    res["frames_per_s"] = {t: tr[t]["api"]["frames_per_s"] for t in tr}
+    batches = [1, 8, 30] if quick else [1, 8, 30, 64, 128]
+    res["decoder"] = {s.face.name: measure.decoder_throughput(s, thread_counts, batches, reps, peak)
+                      for s in (faces if not quick else faces[:1])}
+    d30 = {t: next(r for r in res["decoder"][main.face.name]["by_threads"][t] if r["batch"] == 30)
+           for t in res["decoder"][main.face.name]["by_threads"]}
+    res["decoder_flops_per_frame"] = res["decoder"][main.face.name]["flops_per_frame_onnx"]["total"]
+    res["decoder_gflops"] = {t: r["gflops"] for t, r in d30.items()}
+    res["decoder_fraction_of_sgemm_peak"] = {t: r["fraction_of_sgemm_peak"] for t, r in d30.items()}
+    res["decoder_profile"] = measure.decoder_profile(main, runs=2 if quick else 10)
+    res["frame_scaling"] = measure.frame_scaling(main, [1, 2] if quick else [1, 4, 10, 21], reps)
+    res["cold_start"] = measure.cold_start(main.models_dir, 1 if quick else 7)
+    res["cold_start_s"] = res["cold_start"]["median"]["cold_start_s"]
+    frames = [30, 59] if quick else [30, 150, 600, 2400]
+    res["rss"] = measure.peak_rss(main.models_dir, frames, with_load=not quick)
+    mem = {r["frames"]: r["maxrss_mb"] for r in res["rss"]["memory"]}
+    stream = {r["frames"]: r["maxrss_mb"] for r in res["rss"]["stream"]}
+    res["peak_rss_mb"] = mem[max(f for f in mem if f <= 610)]
+    res["peak_rss_stream_mb"] = stream[max(f for f in stream if f <= 610)]
+    res["rss_growth_mb_stream"] = stream[max(f for f in stream if f <= 610)] - stream[min(stream)]
+    res["wheel"] = {"wheel_mb": None, "note": "skipped in --quick"} if quick else measure.wheel_size()
+    res["wheel_mb"] = res["wheel"]["wheel_mb"]
+    res["goals"] = _goals(res)
+    res["loadavg_before_after"] = [list(load_before), list(os.getloadavg())]
+    res["elapsed_s"] = time.time() - t_start
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "performance.json").write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="< 60 s smoke run into a temporary folder")
+    ap.add_argument("--out", type=Path, default=None, help="folder for performance.json (quick: a temp dir)")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    args = ap.parse_args(argv)
+    if args.quick:
+        out = args.out or Path(tempfile.mkdtemp(prefix="facemotion-bench-"))
+    else:
+        out = args.out or REPO / "docs" / "results"
+    res = run(args.quick, out, args.threads)
+    if not args.quick and args.out is None:
+        from .report import write_report
+
+        write_report(res, REPO / "docs" / "performance.md", REPO / "docs" / "img")
+    print(json.dumps({k: res[k] for k in ("transition_ms", "torch_eager_ms", "speedup_vs_torch", "decoder_gflops",
+                                           "sgemm_peak_gflops", "cold_start_s", "peak_rss_mb", "wheel_mb")}, indent=1))
+    print(f"results: {out / 'performance.json'} ({res['elapsed_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""Smoke test of the performance benchmark: ``python -m benchmarks.run --quick`` end to end.
+
+It runs on whatever models exist (the shipped ones, else stand-ins built in the cache), on 1 thread,
+writes to a temporary folder (never docs/), and the results must be complete and self-consistent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ICT = ROOT.parent / "shared" / "data" / "ict-face"
+
+
+@pytest.mark.slow
+def test_quick_benchmark_writes_complete_results(tmp_path):
+    if not (ROOT / "models" / "manifest.json").is_file() and not (ICT / "neutral.obj").is_file():
+        pytest.skip("neither shipped models nor ../shared/data/ict-face (for stand-in models) are present")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "runtime")]))
+    env.setdefault("FACEMOTION_CACHE", str(tmp_path / "cache"))
+    res = subprocess.run([sys.executable, "-m", "benchmarks.run", "--quick", "--threads", "1", "--out",
+                          str(tmp_path / "out")], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    r = json.loads((tmp_path / "out" / "performance.json").read_text())
+    assert r["quick"] is True
+    for key in ("transition_ms", "torch_eager_ms", "decoder_gflops", "sgemm_peak_gflops"):
+        assert set(r[key]) == {"1"}, key
+        assert r[key]["1"] > 0, key
+    assert 0 < r["decoder_fraction_of_sgemm_peak"]["1"] < 2
+    assert r["transition"][r["faces"][0]["name"]]["1"]["api"]["repeats"] == 3
+    # the counted FLOPs agree with the model's analytic count (within the element-wise extras)
+    d = r["decoder"][r["faces"][0]["name"]]
+    if d["flops_per_frame_model"]:
+        assert d["flops_per_frame_onnx"]["total"] == pytest.approx(d["flops_per_frame_model"], rel=0.05)
+    assert 0 < r["cold_start_s"] < 60 and r["cold_start"]["first"]["frames"] == 30
+    assert 30 < r["peak_rss_mb"] < 10_000
+    assert [x["frames"] for x in r["rss"]["stream"]] == [30, 59]
+    assert r["wheel_mb"] is None and set(r["goals"]) >= {"transition_ms_1_thread", "cold_start_s"}
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["performance.json"]
