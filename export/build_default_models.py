@@ -1,7 +1,7 @@
 """Train the default models on our procedural face and export them into ``models/``.
 
     python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 12]
-        [--s2d-frame-step 4] [--gan-iters 1500] [--threads 1] [--quick]
+        [--s2d-frame-step 4] [--gan-iters 600] [--threads 1] [--quick]
 
 The one documented way to produce what ships (only our own procedural face feeds it):
 
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--s2d-epochs", type=int, default=30)
     ap.add_argument("--s2d-minutes", type=float, default=12.0, help="stop S2D training after this many minutes")
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
-    ap.add_argument("--gan-iters", type=int, default=1500)
+    ap.add_argument("--gan-iters", type=int, default=600)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     args = ap.parse_args(argv)

@@ -138,3 +138,25 @@ def test_transfer_from_npz_and_folder(models, tmp_path):
     assert_user_error(fm("transfer", "--models", models, "--source", bad, "--out", tmp_path / "t3.npz"), "NaN")
     assert_user_error(fm("transfer", "--models", models, "--source", tmp_path / "none.npz",
                          "--out", tmp_path / "t3.npz"), "does not exist")
+
+
+def test_runtime_never_imports_torch_scipy_training_or_export(models):
+    """The runtime works with torch, scipy, training and export made unimportable (a bare wheel install)."""
+    code = ("import sys\n"
+            "class Block:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] in ('torch', 'scipy', 'training', 'export'):\n"
+            "            raise ImportError('blocked ' + name)\n"
+            "sys.meta_path.insert(0, Block())\n"
+            "from facemotion_runtime import FaceMotion\n"
+            "fm = FaceMotion.load(sys.argv[1])\n"
+            "seq = fm.generate(['neutral', 'eyebrow'], frames=4)\n"
+            "fm.transfer(seq.landmarks)\n"
+            "seq.save(sys.argv[2])\n")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "runtime"), str(REPO)])
+    out = Path(models).parent / "blocked.npz"
+    res = subprocess.run([sys.executable, "-c", code, str(models), str(out)], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert Sequence.load(out).num_frames == 4

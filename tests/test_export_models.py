@@ -1,0 +1,44 @@
+"""The shipped ``models/`` folder (built by ``python -m export.build_default_models``), where present.
+
+Skipped, with the reason, until the default models have been built.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from facemotion_runtime import FaceMotion
+from facemotion_runtime.models import ModelBundle, read_manifest
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+pytestmark = pytest.mark.skipif(not (MODELS / "manifest.json").is_file(),
+                                reason="models/ not built yet (python -m export.build_default_models)")
+
+
+def test_manifest_and_sizes():
+    files = read_manifest(MODELS)["files"]
+    assert set(files) == {"generator.onnx", "decoder.onnx", "face.ply"}
+    for name in ("generator.onnx", "decoder.onnx"):
+        assert (MODELS / name).stat().st_size < 8 * 2**20
+    assert sum((MODELS / n).stat().st_size for n in files) < 10 * 2**20
+
+
+def test_contract_and_provenance():
+    b = ModelBundle.load(MODELS)
+    gc, dc = b.generator_contract, b.decoder_contract
+    assert gc.labels[0] == "neutral" and len(gc.labels) == 13 and gc.frames == 30
+    assert len(dc.landmarks) == 68 and dc.num_vertices == len(b.face.vertices)
+    for source in (gc.training_data, dc.training_data):  # only our own procedural face feeds what ships
+        assert "ours" in source and "ict" not in source.lower()
+    assert "build_default_models" in gc.training_command and "build_default_models" in dc.training_command
+
+
+def test_generate_smoke():
+    fm = FaceMotion.load(MODELS, threads=1)
+    seq = fm.generate(["neutral", "mouth_open", "neutral"], seed=0, frames=10)
+    assert seq.num_frames == 19 and np.isfinite(seq.vertices).all()
+    d = np.linalg.norm(seq.vertices - fm.face.vertices, axis=-1)
+    assert d[0].mean() < 1.0  # the neutral start decodes close to the neutral face (mm)
+    assert d.max() < 100.0  # and nothing flies off (mm)
