@@ -31,7 +31,7 @@ def test_contract_and_provenance():
     assert gc.labels[0] == "neutral" and len(gc.labels) == 13 and gc.frames == 30
     assert len(dc.landmarks) == 68 and dc.num_vertices == len(b.face.vertices)
     for source in (gc.training_data, dc.training_data):  # only our own procedural face feeds what ships
-        assert "ours" in source and "ict" not in source.lower()
+        assert "procedural" in source and "ict" not in source.lower()
     assert "build_default_models" in gc.training_command and "build_default_models" in dc.training_command
 
 
