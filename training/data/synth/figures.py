@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     apex = np.stack([t.vertices[t.apex] for t in data.takes])
     names = [f"{t.subject} {t.label}" for t in data.takes]
     print(preview.contact_sheet(apex, rig.faces, args.out / f"synth_apex_{rig.name}.png", cols=len(LABELS),
-                                step=1, labels=names, size=(150, 170)))
+                                step=1, labels=names, size=(140, 160)))
     take = next(t for t in data.takes if t.label == "mouth_extreme")
     pick = np.linspace(0, len(take.vertices) - 1, 12).round().astype(int)
     print(preview.contact_sheet(take.vertices[pick], rig.faces, args.out / f"synth_sequence_{rig.name}.png",
