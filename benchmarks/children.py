@@ -51,7 +51,7 @@ def cold(models: str, threads: int) -> dict:
             "frames": seq.num_frames, "maxrss_mb": _maxrss_mb()}
 
 
-def rss(models: str, threads: int, frames: int, mode: str) -> dict:
+def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = None) -> dict:
     from facemotion_runtime import FaceMotion
 
     fm = FaceMotion.load(models, threads=threads)
@@ -64,7 +64,8 @@ def rss(models: str, threads: int, frames: int, mode: str) -> dict:
         n = fm.generate(labels, seed=0).num_frames
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            path = fm.generate_to(Path(tmp) / "out.glb", labels, seed=0)
+            kw = {} if chunk is None else {"chunk": chunk}
+            path = fm.generate_to(Path(tmp) / "out.glb", labels, seed=0, **kw)
             size = path.stat().st_size
         n = transitions * 29 + 1
         return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb(),
@@ -79,8 +80,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
+    ap.add_argument("--chunk", type=int, default=None, help="stream: frames per decode/write chunk")
     a = ap.parse_args(argv)
-    out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode)
+    out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))
 
 

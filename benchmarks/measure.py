@@ -26,13 +26,18 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
         for fn in fns.values():
             fn()
     times: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times[k].append((time.perf_counter() - t0) * 1e3)
+            cpu[k].append((time.process_time() - c0) * 1e3)
+    # cpu_ms: CPU time of this process (all its threads) -- on a shared machine, with 1 thread, close to
+    # what the wall time would be on an idle one
     return {k: {"median_ms": float(np.median(v)), "p10_ms": float(np.percentile(v, 10)),
-                "p90_ms": float(np.percentile(v, 90)), "repeats": repeats} for k, v in times.items()}
+                "p90_ms": float(np.percentile(v, 90)), "cpu_ms": float(np.median(cpu[k])), "repeats": repeats}
+            for k, v in times.items()}
 
 
 def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: int = 2) -> dict:
@@ -52,6 +57,24 @@ def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: in
             v["frames_per_s"] = 30.0 / (v["median_ms"] / 1e3)
         res["speedup_vs_torch"] = res["torch_eager"]["median_ms"] / res["api"]["median_ms"]
         out[str(t)] = res
+    return out
+
+
+def chunk_sweep(setup: Setup, chunks: list[int], repeats: int, t: int = 1) -> dict:
+    """The API transition against the decode chunk (frames per decoder run), shipped and FastS2D graphs."""
+    from .bench_models import make_bundle
+
+    dirs = {"shipped_graph": setup.models_dir}
+    if setup.fast_decoder is not None:
+        dirs["fast_graph"] = make_bundle(f"{setup.face.name}-fast", setup.face, setup.models_dir / "generator.onnx",
+                                         setup.fast_decoder)
+    fns = {f"{g}/chunk{c}": ApiTransition(d, t, chunk=c) for g, d in dirs.items() for c in chunks}
+    with thread_limit(t):
+        res = interleaved_ms(fns, repeats)
+    out: dict = {}
+    for key, v in res.items():
+        g, c = key.split("/chunk")
+        out.setdefault(g, []).append({"chunk": int(c), "median_ms": v["median_ms"]})
     return out
 
 
@@ -140,11 +163,25 @@ def _child(args: list[str], timeout: float = 600) -> dict:
     return out
 
 
+def import_times() -> dict:
+    """Seconds to import each run-time dependency in a fresh process (numpy, onnxruntime, trimesh)."""
+    code = ("import time,json;r={}\nfor m in ('numpy','onnxruntime','trimesh'):\n t=time.perf_counter();"
+            "__import__(m);r[m]=time.perf_counter()-t\nprint(json.dumps(r))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    return json.loads(res.stdout)
+
+
 def cold_start(models_dir: Path, runs: int, t: int = 1) -> dict:
     """Fresh processes: import + load + first generate (median over ``runs``; the first run listed apart)."""
     rows = [_child(["cold", "--models", str(models_dir), "--threads", str(t)]) for _ in range(runs)]
     keys = ("import_s", "load_s", "first_generate_s", "cold_start_s", "process_wall_s")
     return {"runs": rows, "first": rows[0], "median": {k: float(np.median([r[k] for r in rows])) for k in keys}}
+
+
+def rss_by_chunk(models_dir: Path, frames: int, chunks: list[int], t: int = 1) -> list[dict]:
+    """Peak RSS of ``generate_to(.glb)`` against the decode/write chunk."""
+    return [_child(["rss", "--models", str(models_dir), "--threads", str(t), "--mode", "stream", "--frames",
+                    str(frames), "--chunk", str(c)]) | {"chunk": c} for c in chunks]
 
 
 def peak_rss(models_dir: Path, frame_counts: list[int], t: int = 1, with_load: bool = True) -> dict:

@@ -35,15 +35,23 @@ def _play(srvf: np.ndarray, amplitude: np.ndarray, lm: np.ndarray) -> np.ndarray
 class ApiTransition:
     """``FaceMotion.generate([start, end], frames=30)`` on ``models_dir`` with ``threads`` threads."""
 
-    def __init__(self, models_dir: Path, threads: int, labels: tuple[str, str] | None = None):
+    def __init__(self, models_dir: Path, threads: int, labels: tuple[str, str] | None = None,
+                 chunk: int | None = None):
         from facemotion_runtime.api import FaceMotion
 
         self.fm = FaceMotion.load(models_dir, threads=threads)
         self.labels = list(labels or self.fm.labels[:2])
+        self.chunk = chunk
 
     def __call__(self, frames: int = 30, transitions: int = 1) -> np.ndarray:
         labels = (self.labels * (transitions + 1))[:transitions + 1]
-        return self.fm.generate(labels, seed=0, frames=frames).vertices
+        if self.chunk is None:
+            return self.fm.generate(labels, seed=0, frames=frames).vertices
+        from facemotion_runtime.api import (
+            concat,  # the API with a given decode chunk (frames per decoder run)
+        )
+
+        return concat(list(self.fm.generate_chunks(labels, seed=0, frames=frames, chunk=self.chunk))).vertices
 
 
 class OrtTransition:

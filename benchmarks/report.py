@@ -92,15 +92,19 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
           "`api` = `FaceMotion.generate([a, b])` (generator, SRVF integration, decoder, displacement, Sequence); "
           "`ort_stages` = the same stages on the ONNX files; `torch_eager` = the torch generator + the same numpy "
           "SRVF + the torch decoder (same weights as the ONNX files); `fast` = `ort_stages` with the decoder exported "
-          "as `benchmarks.fast_decoder.FastS2D` (same function). Median ms over the repeats (frames/s = 30 / median).", "",
-          "| face | threads | api ms | ort_stages ms | fast ms | torch eager ms | api frames/s | speed-up vs torch |",
-          "|---|---|---|---|---|---|---|---|"]
+          "as `benchmarks.fast_decoder.FastS2D` (same function). Median wall ms over the repeats (frames/s = 30 / "
+          "median); CPU ms = the process's CPU time per call (all threads; with 1 thread on a shared machine it is "
+          "close to the wall time an idle machine would show).", "",
+          "| face | threads | api ms | ort_stages ms | fast ms | torch eager ms | api frames/s | speed-up vs torch | "
+          "api CPU ms | torch CPU ms |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for f in r["faces"]:
         for t, v in r["transition"][f["name"]].items():
             fast = v.get("ort_stages_fast_decoder", {}).get("median_ms")
             L.append(f"| {f['name']} ({f['vertices']:,}) | {t} | {_f(v['api']['median_ms'])} | "
                      f"{_f(v['ort_stages']['median_ms'])} | {_f(fast)} | {_f(v['torch_eager']['median_ms'])} | "
-                     f"{_f(v['api']['frames_per_s'], 0)} | {_f(v['speedup_vs_torch'], 2)}x |")
+                     f"{_f(v['api']['frames_per_s'], 0)} | {_f(v['speedup_vs_torch'], 2)}x | "
+                     f"{_f(v['api']['cpu_ms'])} | {_f(v['torch_eager']['cpu_ms'])} |")
     d = r["decoder"][main["name"]]
     L += ["", "## Decoder throughput, FLOPs and the sgemm peak", "",
           f"FLOPs per frame ({main['name']}): {_f(d['flops_per_frame_onnx']['total'] / 1e6)} M counted from the ONNX "
@@ -123,6 +127,15 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
           f"{_f(p['kernel_ms_per_run'])} ms of kernels per run): " +
           ", ".join(f"{k} {v:.0%}" for k, v in list(p["share_by_op"].items())[:6]) + "; slowest nodes: " +
           ", ".join(f"`{n['node']}` {n['share']:.0%}" for n in p["slowest_nodes"]) + ".", ""]
+    cs = r.get("chunk_sweep", {})
+    if cs:
+        chunks = [x["chunk"] for x in next(iter(cs.values()))]
+        L += ["The API transition (1 thread) against the decode chunk (frames per decoder run; the API default "
+              "is 64, so a 30-frame transition is one batch of 30), with the shipped graph and with the same "
+              "decoder as a `FastS2D` graph:", "",
+              "| graph | " + " | ".join(f"chunk {c}" for c in chunks) + " |", "|---|" + "---|" * len(chunks)]
+        L += [f"| {g} | " + " | ".join(f"{_f(x['median_ms'])} ms" for x in rows) + " |" for g, rows in cs.items()]
+        L.append("")
     L += ["## Scaling, memory, start-up, size", "",
           "| frames | generate ms (1 thread) | ms / frame |", "|---|---|---|"]
     L += [f"| {x['frames']} | {_f(x['median_ms'])} | {_f(x['ms_per_frame'], 2)} |" for x in r["frame_scaling"]]
@@ -131,12 +144,17 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
           "| frames | `generate` (whole Sequence in memory) | `generate_to(.glb)` (chunk by chunk) |", "|---|---|---|"]
     for a, b in zip(r["rss"]["memory"], r["rss"]["stream"]):
         L.append(f"| {a['frames']} | {_f(a['maxrss_mb'])} | {_f(b['maxrss_mb'])} |")
+    if r.get("rss_by_chunk"):
+        L += ["", "Peak RSS of `generate_to(.glb)` against the decode/write chunk (" +
+              f"{r['rss_by_chunk'][0]['frames']} frames): " +
+              ", ".join(f"chunk {x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in r["rss_by_chunk"]) + "."]
     c = r["cold_start"]
     L += ["", f"![scaling](img/{plots[1]})", "",
           f"Cold start (fresh process, median of {len(c['runs'])}): {_f(c['median']['cold_start_s'], 3)} s = import "
           f"{_f(c['median']['import_s'], 3)} s + `FaceMotion.load()` {_f(c['median']['load_s'], 3)} s + first "
           f"`generate` {_f(c['median']['first_generate_s'], 3)} s (whole process incl. interpreter: "
-          f"{_f(c['median']['process_wall_s'], 3)} s).", ""]
+          f"{_f(c['median']['process_wall_s'], 3)} s). Import times of the run-time dependencies in a fresh "
+          "process: " + ", ".join(f"{k} {_f(v, 3)} s" for k, v in r.get("import_s", {}).items()) + ".", ""]
     w = r["wheel"]
     if w.get("wheel_mb") is not None:
         L += [f"Wheel: `{w['name']}` {_f(w['wheel_mb'], 2)} MB; largest members: " +

@@ -73,6 +73,8 @@ def run(quick: bool, out: Path, thread_counts: list[int]) -> dict:
     res["decoder_gflops"] = {t: r["gflops"] for t, r in d30.items()}
     res["decoder_fraction_of_sgemm_peak"] = {t: r["fraction_of_sgemm_peak"] for t, r in d30.items()}
     res["decoder_profile"] = measure.decoder_profile(main, runs=2 if quick else 10)
+    res["chunk_sweep"] = measure.chunk_sweep(main, [1, 30] if quick else [1, 2, 4, 8, 16, 30], reps)
+    res["import_s"] = measure.import_times()
     res["frame_scaling"] = measure.frame_scaling(main, [1, 2] if quick else [1, 4, 10, 21], reps)
     res["cold_start"] = measure.cold_start(main.models_dir, 1 if quick else 7)
     res["cold_start_s"] = res["cold_start"]["median"]["cold_start_s"]
@@ -83,6 +85,7 @@ def run(quick: bool, out: Path, thread_counts: list[int]) -> dict:
     res["peak_rss_mb"] = mem[max(f for f in mem if f <= 610)]
     res["peak_rss_stream_mb"] = stream[max(f for f in stream if f <= 610)]
     res["rss_growth_mb_stream"] = stream[max(f for f in stream if f <= 610)] - stream[min(stream)]
+    res["rss_by_chunk"] = measure.rss_by_chunk(main.models_dir, 59 if quick else 600, [4] if quick else [1, 4, 8, 64])
     res["wheel"] = {"wheel_mb": None, "note": "skipped in --quick"} if quick else measure.wheel_size()
     res["wheel_mb"] = res["wheel"]["wheel_mb"]
     res["goals"] = _goals(res)
