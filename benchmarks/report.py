@@ -104,7 +104,7 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
             L.append(f"| {f['name']} ({f['vertices']:,}) | {t} | {_f(v['api']['median_ms'])} | "
                      f"{_f(v['ort_stages']['median_ms'])} | {_f(fast)} | {_f(v['torch_eager']['median_ms'])} | "
                      f"{_f(v['api']['frames_per_s'], 0)} | {_f(v['speedup_vs_torch'], 2)}x | "
-                     f"{_f(v['api']['cpu_ms'])} | {_f(v['torch_eager']['cpu_ms'])} |")
+                     f"{_f(v['api'].get('cpu_ms'))} | {_f(v['torch_eager'].get('cpu_ms'))} |")
     d = r["decoder"][main["name"]]
     L += ["", "## Decoder throughput, FLOPs and the sgemm peak", "",
           f"FLOPs per frame ({main['name']}): {_f(d['flops_per_frame_onnx']['total'] / 1e6)} M counted from the ONNX "
@@ -159,6 +159,54 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
     if w.get("wheel_mb") is not None:
         L += [f"Wheel: `{w['name']}` {_f(w['wheel_mb'], 2)} MB; largest members: " +
               ", ".join(f"`{x['file']}` {_f(x['compressed_mb'], 2)} MB" for x in w["largest_members"][:3]) + ".", ""]
+    L += _analysis(r)
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(L) + "\n")
     return md
+
+
+def _analysis(r: dict) -> list[str]:
+    """Why a goal is missed and what would change it, with this run's numbers."""
+    g = r["goals"]
+    L = ["## Where the time and memory go, and what to change", ""]
+    imp = r.get("import_s", {})
+    c = r["cold_start"]["median"]
+    if imp.get("trimesh"):
+        L.append(f"- **Cold start** ({_f(c['cold_start_s'], 2)} s, goal < 0.5 s): `FaceMotion.load()` takes "
+                 f"{_f(c['load_s'], 2)} s, most of it `import trimesh` ({_f(imp['trimesh'], 2)} s in a fresh process; "
+                 "it imports scipy) for reading `face.ply`. Reading the bundled face with a few lines of numpy "
+                 "(it is our own binary PLY) and importing trimesh only for user meshes removes it; numpy "
+                 f"({_f(imp.get('numpy'), 2)} s) and onnxruntime ({_f(imp.get('onnxruntime'), 2)} s) remain.")
+    rbc = r.get("rss_by_chunk") or []
+    if rbc:
+        L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r['rss']['memory'][-1]['frames']}+ frames in memory, "
+                 "goal < 200 MB): the decoder's intermediate tensors grow with the frames per decoder run "
+                 "(onnxruntime keeps its arena at the peak). `generate_to` with chunk " +
+                 ", ".join(f"{x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in rbc) +
+                 f" ({rbc[0]['frames']} frames). Decoding in runs of <= 4-8 frames (independent of the write "
+                 "chunk) bounds memory; the `.glb` writer spools to disk, so streaming output is flat in length.")
+    cs = r.get("chunk_sweep", {})
+    if cs:
+        best = {k: min(v, key=lambda x: x["median_ms"]) for k, v in cs.items()}
+        default = next(x for x in cs["shipped_graph"] if x["chunk"] == max(y["chunk"] for y in cs["shipped_graph"]))
+        txt = (f"- **Latency** ({_f(r['transition_ms']['1'])} ms per 30-frame transition on 1 thread, goal < 20 ms): "
+               f"the decoder is memory-bound (it reaches {_f(r['decoder_fraction_of_sgemm_peak']['1'] * 100)} % of "
+               "the sgemm peak at batch 30: Gathers and the up-sampling's Mul/ReduceSum, not MatMuls, lead the "
+               f"profile). Smaller decoder runs stay in cache: chunk {default['chunk']} -> "
+               f"{_f(default['median_ms'])} ms, chunk {best['shipped_graph']['chunk']} -> "
+               f"{_f(best['shipped_graph']['median_ms'])} ms")
+        if "fast_graph" in best:
+            txt += (f"; exporting the same decoder as `FastS2D` (3-gather up-sampling, linear-first last layer) "
+                    f"-> {_f(best['fast_graph']['median_ms'])} ms at chunk {best['fast_graph']['chunk']}")
+        L.append(txt + ".")
+    sp = g["speedup_vs_torch"]
+    L.append(f"- **Speed-up vs torch eager** ({_f(sp['value'], 2)}x, goal >= 3x): torch's eager gather "
+             "(`index_select`) and matmuls run the same memory-bound kernels; the gain comes from the graph "
+             "(FastS2D) and the decode chunk above, which torch eager at batch 30 does not use.")
+    per_v = [f"{f['name']} {_f(r['transition'][f['name']]['1']['api']['median_ms'] / f['vertices'] * 1e3, 1)}"
+             for f in r["faces"]]
+    per_f = [x["ms_per_frame"] for x in r["frame_scaling"]]
+    L.append("- Scaling: 1-thread transition ms per 1,000 vertices: " + ", ".join(per_v) +
+             f"; generate ms per frame from {r['frame_scaling'][0]['frames']} to {r['frame_scaling'][-1]['frames']} "
+             f"frames: {_f(min(per_f), 2)}-{_f(max(per_f), 2)}.")
+    return L + [""]
