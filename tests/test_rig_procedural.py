@@ -65,7 +65,7 @@ def test_outward_orientation_and_size(rig):
     tri = v[rig.faces]
     signed_volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
     assert signed_volume > 1e5  # mm^3, outward normals around a head-sized volume
-    width = np.ptp(v[np.abs(v[:, 1]) < 20, 0])
+    width = np.ptp(v[(np.abs(v[:, 1]) < 20) & (v[:, 2] > 0), 0])  # the face, without the ears
     assert 130 < width < 160
     chin, top = v[rig.landmarks[8], 1], v[:, 1].max()
     assert 180 < top - chin < 220

@@ -67,13 +67,19 @@ def _check(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (N, 3)."""
+    """Angle-weighted unit vertex normals (N, 3) (independent of how quads were split)."""
     tri = vertices[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-20)
     n = np.zeros_like(vertices)
     for k in range(3):
+        e1 = tri[:, (k + 1) % 3] - tri[:, k]
+        e2 = tri[:, (k + 2) % 3] - tri[:, k]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-20)
+        wn = fn * np.arccos(np.clip(cos, -1, 1))[:, None]
         for c in range(3):
-            n[:, c] += np.bincount(faces[:, k], weights=fn[:, c], minlength=len(vertices))
+            n[:, c] += np.bincount(faces[:, k], weights=wn[:, c], minlength=len(vertices))
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 

@@ -36,9 +36,9 @@ PROFILE = np.array([
     [0.0, 82.0, 72.0, 98.0],
     [16.0, 87.0, 74.0, 100.0],
     [40.0, 85.0, 74.0, 98.0],
-    [64.0, 73.0, 70.0, 90.0],
-    [84.0, 52.0, 58.0, 72.0],
-    [96.0, 28.0, 38.0, 48.0],
+    [64.0, 73.0, 67.0, 90.0],
+    [84.0, 52.0, 54.0, 72.0],
+    [96.0, 28.0, 34.0, 48.0],
     [100.0, 10.0, 16.0, 20.0],
 ])
 SUPER = 2.2  # superellipse exponent of the rings (2 = ellipse; larger = flatter face)
@@ -131,9 +131,9 @@ def ring_point(theta: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Base head points (..., 3) at ring angle ``theta`` and profile arc length ``s``."""
     y, d, w, b = profile_at(s)
     sn, cs = np.sin(theta), np.cos(theta)
-    e = 2.0 / SUPER
-    x = w * np.sign(sn) * np.abs(sn) ** e
-    z = np.where(cs >= 0, d, b) * np.sign(cs) * np.abs(cs) ** e
+    k = (np.abs(sn) ** SUPER + np.abs(cs) ** SUPER) ** (-1.0 / SUPER)  # polar superellipse: smooth
+    x = w * sn * k
+    z = np.where(cs >= 0, d, b) * cs * k
     return np.stack([x, y, z], axis=-1)
 
 
