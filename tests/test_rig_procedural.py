@@ -60,6 +60,12 @@ def test_topology(rig):
     assert len(np.unique(directed, axis=0)) == len(directed)
 
 
+def test_mirror_map_and_symmetry(rig):
+    m = rig.mirror
+    assert np.array_equal(np.sort(m), np.arange(rig.num_vertices)) and np.array_equal(m[m], np.arange(len(m)))
+    assert np.abs(rig.neutral * [-1, 1, 1] - rig.neutral[m]).max() < 1e-9
+
+
 def test_outward_orientation_and_size(rig):
     v = rig.neutral
     tri = v[rig.faces]
@@ -124,7 +130,7 @@ def test_jaw_open_parts_the_lips_by_a_rotation(rig):
     lin = rig.neutral + rig.shape_deltas[rig.shape_index("jawOpen")]
     half = _pose(rig, jawOpen=0.5)
     assert np.abs(half - (rig.neutral + 0.5 * (lin - rig.neutral))).max() > 0.05  # not a linear blend
-    still = rig.jaw_weights == 0
+    still = (rig.jaw_weights == 0) & np.all(rig.jaw_linear == 0, axis=(0, 2))
     assert np.abs(opened[still] - rig.neutral[still]).max() == 0
     assert np.allclose(lin, opened)  # the stored row is the pose at weight 1
 

@@ -116,8 +116,9 @@ def _central_shapes(ctx: _Ctx, open_delta: np.ndarray) -> dict[str, np.ndarray]:
     centre = np.array([0.0, MOUTH_Y, ctx.surf(0.0, MOUTH_Y)[2]])
     lips = _lip_band(ctx)
     out = {}
-    out["mouthPucker"] = sphincter(p, centre, (36.0, 26.0), squeeze=(0.34, 0.12), forward=9.0, mask=ctx.front)
-    funnel = sphincter(p, centre, (36.0, 26.0), squeeze=(0.26, 0.0), forward=7.0, mask=ctx.front)
+    below_nose = smoothstep(-40.0, -48.0, y) * ctx.front * (0.3 + 0.7 * np.exp(-0.5 * ((y - MOUTH_Y) / 9.0) ** 2))
+    out["mouthPucker"] = sphincter(p, centre, (44.0, 30.0), squeeze=(0.5, 0.14), forward=10.0, mask=below_nose)
+    funnel = sphincter(p, centre, (44.0, 30.0), squeeze=(0.36, 0.0), forward=8.0, mask=below_nose)
     part = opening_profile(x, 0.0, 22.0, 1.0) * np.exp(-0.5 * ((y - MOUTH_Y) / 9.0) ** 2) * ctx.front
     funnel[:, 1] += 3.5 * part * (ctx.upper - ctx.lower)
     funnel[:, 2] += 2.5 * part * lips

@@ -12,7 +12,7 @@ from ..rig import Rig
 from .expressions import build_shapes
 from .features import positions
 from .identity import identity_basis
-from .jaw import JAW_SHAPES, jaw_weights, pose_region
+from .jaw import JAW_SHAPES, jaw_weights, lip_part, pose_region
 from .landmarks import mirror_map, multi_pie_68
 from .surface import Grid, build_grid
 
@@ -23,13 +23,15 @@ class ProceduralRig(Rig):
     ``shape_deltas`` holds, for every shape, its delta at weight 1 (for the jaw shapes, the pose at
     weight 1, so a purely linear consumer still gets a sensible shape); :meth:`expression_deltas`
     blends the other shapes linearly and poses jawOpen / jawLeft - jawRight / jawForward as a weighted
-    rotation about the hinge (:func:`.jaw.pose_jaw`). ``grid``, ``mirror`` (vertex -> its mirror
-    image) and ``jaw_weights`` (N,) are extras of this rig.
+    rotation about the hinge (:func:`.jaw.pose_jaw`) plus a small linear part off the jaw (``jaw_linear``:
+    the upper lip lifting as the lips part). ``grid``, ``mirror`` (vertex -> its mirror image) and
+    ``jaw_weights`` (N,) are extras of this rig.
     """
 
     grid: Grid | None = None
     mirror: np.ndarray | None = None
     jaw_weights: np.ndarray | None = None
+    jaw_linear: np.ndarray | None = None  # (4, N, 3) linear parts of the jaw shapes (JAW_SHAPES order)
     _linear: np.ndarray | None = None  # cached (S_linear, N * 3) matrix of the non-jaw deltas
 
     def expression_deltas(self, weights: np.ndarray) -> np.ndarray:
@@ -48,6 +50,7 @@ class ProceduralRig(Rig):
         out = (w[:, lin] @ self._linear).reshape(len(w), n, 3)
         open_, fwd, left, right = (w[:, i] for i in jaw_idx)
         if np.any(w[:, jaw_idx] != 0):
+            out += (w[:, jaw_idx] @ self.jaw_linear.reshape(len(jaw_idx), n * 3)).reshape(len(w), n, 3)
             idx, moved = pose_region(self.neutral, self.jaw_weights, open_, left - right, fwd)
             out[:, idx] += moved
         return out[0] if single else out
@@ -60,6 +63,9 @@ def make_rig() -> ProceduralRig:
     mirror = mirror_map(grid)
     jaw_w = jaw_weights(grid, neutral)
     names, deltas = build_shapes(grid, neutral, jaw_w, mirror)
+    jaw_linear = np.zeros((len(JAW_SHAPES), len(neutral), 3))
+    jaw_linear[JAW_SHAPES.index("jawOpen")] = lip_part(grid, neutral, jaw_w)
+    deltas[names.index("jawOpen")] += jaw_linear[JAW_SHAPES.index("jawOpen")]
     rig = ProceduralRig(
         name="procedural",
         neutral=neutral,
@@ -72,4 +78,5 @@ def make_rig() -> ProceduralRig:
     rig.grid = grid
     rig.mirror = mirror
     rig.jaw_weights = jaw_w
+    rig.jaw_linear = jaw_linear
     return rig

@@ -78,9 +78,9 @@ def _eyes(x, y, sh: FaceShape):
     h = 0.0
     for side in (-1, 1):
         cx = side * EYE_X
-        h = h - (9.5 + sh.eye_depth) * _g(x, y, cx + side * 1.5, EYE_Y + 1, 16.0, 12.0)
-        r2 = ((x - cx) / 20.0) ** 2 + ((y - EYE_Y - 0.5) / 16.0) ** 2
-        h = h + 9.0 * np.clip(1 - r2, 0, 1) ** 1.2  # the eyeball under the lids
+        h = h - (8.0 + sh.eye_depth) * _g(x, y, cx + side * 1.5, EYE_Y + 1, 17.0, 13.0)
+        r2 = ((x - cx) / 21.0) ** 2 + ((y - EYE_Y - 0.5) / 17.0) ** 2
+        h = h + 8.0 * np.clip(1 - r2, 0, 1) ** 1.6  # the eyeball under the lids
         h = h - 1.6 * _g(x, y, cx - side * 1.0, EYE_Y + 10.0, 10.0, 1.8)  # upper-lid crease
         h = h + 1.2 * _g(x, y, cx, EYE_Y - 9.0, 10.0, 3.0)  # lower-lid bag
         h = h - 2.0 * _g(x, y, side * 15.5, EYE_Y + 1.0, 3.5, 4.0)  # inner canthus
@@ -134,7 +134,7 @@ def ears(theta: np.ndarray, y: np.ndarray) -> np.ndarray:
     for side in (-1, 1):
         r2 = ((theta - side * np.deg2rad(99.0)) / 0.2) ** 2 + ((y + 13.0) / 29.0) ** 2
         shell = np.clip(1 - r2, 0, 1)
-        h = h + 13.0 * shell ** 0.4 - 6.0 * np.clip(1 - r2 / 0.35, 0, 1) ** 0.8
+        h = h + 11.0 * shell ** 0.6 - 2.5 * np.clip(1 - r2 / 0.4, 0, 1) ** 1.5
     return h
 
 

@@ -33,11 +33,22 @@ def jaw_weights(grid: Grid, points: np.ndarray) -> np.ndarray:
     below_slit = (grid.row < grid.mouth_row) | (grid.lower & (grid.slit == 3))
     m0, m1 = grid.slit_cols[3]
     in_mouth = front & (grid.col >= m0) & (grid.col <= m1)
-    mouth_zone = smoothstep(MOUTH_HALF + 0.5, MOUTH_HALF - 11.0, ax) * in_mouth
+    mouth_zone = smoothstep(MOUTH_HALF + 0.5, MOUTH_HALF - 15.0, ax) * in_mouth
     w = mouth_zone * below_slit + (1 - mouth_zone) * generic
     w = w * smoothstep(-4.0, 24.0, z)  # the jaw lies in front of the ear
     w = w * smoothstep(-138.0, -106.0, y)  # the neck stays
     return w
+
+
+def lip_part(grid: Grid, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The linear part of jawOpen (N, 3): the upper lip lifts a little as the lips part (zero where w == 1)."""
+    x, y = points[:, 0], points[:, 1]
+    t = np.clip(x / (MOUTH_HALF + 2.0), -1, 1)
+    band = np.exp(-0.5 * ((y - MOUTH_Y) / 6.0) ** 2) * (1 - t ** 2) * (np.cos(grid.theta[grid.col]) > 0)
+    out = np.zeros_like(points)
+    out[:, 1] = 2.0 * band * (1 - weights) ** 2
+    out[:, 2] = 0.6 * band * (1 - weights) ** 2
+    return out
 
 
 def pose_jaw(points: np.ndarray, weights: np.ndarray, open_: np.ndarray, yaw: np.ndarray,

@@ -27,7 +27,8 @@ def mirror_map(grid: Grid) -> np.ndarray:
     key = (grid.row * J + grid.col) * 2 + grid.lower
     mkey = (grid.row * J + (J - grid.col) % J) * 2 + grid.lower
     lookup = np.full(2 * R * J, -1, np.int64)
-    lookup[key] = np.arange(len(key))
+    grid_or_copy = np.arange(len(key)) != grid.pole  # the crown shares (row, col) with a grid vertex
+    lookup[key[grid_or_copy]] = np.flatnonzero(grid_or_copy)
     out = lookup[mkey]
     out[grid.pole] = grid.pole
     return out
