@@ -53,6 +53,7 @@ class TrainConfig:
     alpha_rec: float = 10.0
     log_every: int = 50
     ckpt_every: int = 500
+    max_minutes: float | None = None  # stop early (and say so in the log) when the wall time runs out
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
@@ -94,6 +95,15 @@ def _all_reduce_grads(module: torch.nn.Module, world: int) -> None:
         if prm.grad is not None:
             dist.all_reduce(prm.grad)
             prm.grad /= world
+
+
+def _stop(flag: bool, world: int) -> bool:
+    """Stop when any process says so (all processes agree)."""
+    if world == 1:
+        return flag
+    t = torch.tensor([float(flag)])
+    dist.all_reduce(t)
+    return bool(t.item() > 0)
 
 
 def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: TrainConfig | None = None,
@@ -189,11 +199,14 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             bar.set_postfix(w=f"{logs_d['wdist']:.3f}", rec=f"{logs_g['rec']:.3f}")
         if (it + 1) % cfg.ckpt_every == 0:
             save("last.pt", it + 1, time.perf_counter() - t0)
+        if cfg.max_minutes is not None and _stop(time.perf_counter() - t0 > 60 * cfg.max_minutes, world):
+            break
+    done = it + 1 if cfg.iters > start_iter else start_iter
     wall = time.perf_counter() - t0
-    save("last.pt", cfg.iters, wall)
-    save("final.pt", cfg.iters, wall)
+    save("last.pt", done, wall)
+    save("final.pt", done, wall)
     if log:
-        log.write(json.dumps({"done": cfg.iters, "cpu_wall_s": round(wall, 1), "threads": torch.get_num_threads(),
+        log.write(json.dumps({"done": done, "requested": cfg.iters, "cpu_wall_s": round(wall, 1), "threads": torch.get_num_threads(),
                               "world_size": world}) + "\n")
         log.close()
     return out / "final.pt"
@@ -228,19 +241,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--n-critic", type=int, default=5)
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop early after this wall time")
     ap.add_argument("--resume", action="store_true", help="continue from DIR/last.pt")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic,
-                      ckpt_every=args.ckpt_every)
+                      ckpt_every=args.ckpt_every, max_minutes=args.max_minutes)
     command = "python -m training.gan.train " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
         path = train(args.transitions, args.out, cfg, resume=args.resume, command=command)
     except errors.FaceMotionError as exc:
         sys.exit(f"error: {exc}")
+    rank = dist.get_rank() if dist.is_initialized() else 0
     if dist.is_initialized():
         dist.destroy_process_group()
-    print(f"wrote {path}")
+    if rank == 0:
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

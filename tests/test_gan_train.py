@@ -1,0 +1,110 @@
+"""Motion3DGAN training: it learns the label-conditioned motions, is deterministic, resumes, runs under torchrun."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from facemotion_runtime import sphere
+
+from training.gan.data import load_transitions, synthetic_transitions
+from training.gan.train import TrainConfig, load_checkpoint, load_generator, prepare, train
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cfg(**kw) -> TrainConfig:
+    base = dict(iters=4, batch=16, seed=3, log_every=1, ckpt_every=2)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_prepare_uses_karcher_mean_and_exact_logs():
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=2)
+    prep = prepare(ts)
+    np.testing.assert_allclose(sphere.norm(prep.p), 1.0, atol=1e-12)
+    # p is the Karcher mean: the mean tangent vector vanishes
+    assert sphere.norm(sphere.log_map(prep.p, ts.unit).mean(axis=0)) < 1e-8
+    back = sphere.exp_map(prep.p, prep.v.double().numpy().reshape(ts.unit.shape))
+    np.testing.assert_allclose(back, ts.unit, atol=1e-5)
+    assert abs(float(prep.a.mean())) < 1e-5 and abs(float(prep.a.std(unbiased=False)) - 1) < 1e-4
+
+
+@pytest.mark.slow
+def test_checkpoint_contents_determinism_and_resume(tmp_path):
+    torch.set_num_threads(1)
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=2)
+    a = train(ts, tmp_path / "a", _cfg(), progress=False)
+    b = train(ts, tmp_path / "b", _cfg(), progress=False)
+    ca, cb = load_checkpoint(a), load_checkpoint(b)
+    for key in ("generator", "config", "model_config", "labels", "p", "prototypes", "amplitude_stats",
+                "train_command", "data_source", "wall_time_s"):
+        assert key in ca
+    assert ca["labels"] == ts.labels and ca["iteration"] == 4
+    for k in ca["generator"]:
+        torch.testing.assert_close(ca["generator"][k], cb["generator"][k], rtol=0, atol=0)
+    # 2 iterations, then resume to 4: the same weights as 4 straight
+    train(ts, tmp_path / "c", _cfg(iters=2), progress=False)
+    c = train(ts, tmp_path / "c", _cfg(), resume=True, progress=False)
+    cc = load_checkpoint(c)
+    assert cc["iteration"] == 4
+    for k in ca["generator"]:
+        torch.testing.assert_close(ca["generator"][k], cc["generator"][k], rtol=0, atol=1e-6)
+    assert (tmp_path / "c" / "last.pt").is_file() and (tmp_path / "a" / "train.log").read_text().count("iter") >= 3
+
+
+@pytest.mark.slow
+def test_learns_label_pairs(tmp_path):
+    """A short run already maps the label pair to the right end configuration (vs an untrained net)."""
+    torch.set_num_threads(1)
+    ts = synthetic_transitions(num_labels=3, subjects=3, per_pair=3, seed=1)
+    path = train(ts, tmp_path / "r", _cfg(iters=60, batch=32, lr=1e-3, n_critic=1, ckpt_every=10**6), progress=False)
+    untrained = train(ts, tmp_path / "u", _cfg(iters=0), progress=False)
+
+    def end_error(ck) -> float:
+        g = load_generator(ck)
+        z = torch.randn(len(ts), 128, generator=torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            q, amp = g(z, torch.from_numpy(ts.start), torch.from_numpy(ts.end))
+        qq = q.double().numpy() * np.sqrt(amp.double().numpy())[:, None, None, None]
+        disp = (np.linalg.norm(qq.reshape(len(ts), 29, -1), axis=-1)[..., None, None] * qq).sum(1) / 29
+        true = ts.tracks[:, -1] - ts.tracks[:, 0]
+        return float(np.linalg.norm(disp - true, axis=-1).mean())
+
+    assert end_error(path) < 0.5 * end_error(untrained)
+
+
+def test_loads_augment_transitions_file(tmp_path):
+    tr_mod = pytest.importorskip("training.data.transitions")
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=1)
+    subjects = ts.subjects
+    obj = tr_mod.Transitions(ts.labels, ts.start, ts.end, ts.tracks, ts.unit, ts.amplitude, ts.subject, ts.origin,
+                             ts.prototypes, {s: ts.neutrals[i] for i, s in enumerate(subjects)},
+                             {s: np.zeros((1, 3)) for s in subjects}, {s: 100.0 for s in subjects})
+    path = obj.save(tmp_path / "t.npz")
+    back = load_transitions(path)
+    assert back.labels == ts.labels and back.neutral_scale_mm == 100.0 and len(back) == len(ts)
+    np.testing.assert_allclose(back.neutrals, ts.neutrals, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes(tmp_path):
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=1)
+    ts.save(tmp_path / "t.npz")
+    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{REPO / 'runtime'}", OMP_NUM_THREADS="1")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
+           "-m", "training.gan.train", "--transitions", str(tmp_path / "t.npz"), "--out", str(tmp_path / "ddp"),
+           "--iters", "3", "--batch", "16"]
+    res = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ck = load_checkpoint(tmp_path / "ddp" / "final.pt")
+    assert ck["world_size"] == 2 and ck["iteration"] == 3

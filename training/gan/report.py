@@ -1,0 +1,98 @@
+"""Render docs/gan.md from the evaluation results of :mod:`training.gan.evaluate`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+_METHOD = """\
+## Method (what we implement, and where we differ from the paper/official code)
+
+* Motions are 30-frame transitions of the 68 landmarks, in the subject's normalised neutral frame, encoded
+  as unit SRVF (29 samples) + amplitude (curve length), `facemotion_runtime.motion`.
+* **Reference point**: the Karcher mean of the training unit SRVFs (`sphere.karcher_mean`). The official
+  code uses one fixed training sample and clips inner products at 0.98; we use the Karcher mean and the
+  exact `exp`/`log` maps (`training/gan/sphere_torch.py`, a torch twin of `facemotion_runtime.sphere`
+  with parity tests).
+* **Generator** `G(z, c)`: z (128) + one-hot start and end labels -> FC -> (64 ch x 8) -> 2 x (linear
+  up-sampling x2 in time + 1D conv) -> per-sample linear decoder to 204 coordinates, cropped to 29
+  samples, projected onto the tangent space at p; `exp_p` gives the unit SRVF. An amplitude head (MLP on
+  z + labels) gives the standardised log curve length; the amplitude is `exp(mu + sigma * h)`.
+* **Critic**: tangent vector (`log_p` of real SRVFs / `log_p(exp_p(G))` of generated) -> per-sample linear
+  encoder (+ labels) -> 2 strided 1D convs -> FC with labels and the standardised log-amplitude -> score.
+  The amplitude is therefore trained adversarially (critic input) **and** by the L1 term.
+* **Losses**: WGAN-GP, lambda = 10 on interpolates in the tangent space (and amplitude), n_critic = 5;
+  generator `1 * L_adv + 10 * L_r`, L_r = L1 between a generated sample and a real one of the same label
+  pair in the tangent space (+ its log-amplitude). Adam lr 1e-4, betas (0.5, 0.9), batch 128.
+* Sized for CPU: the generator is ~0.22 M parameters (< 1 MB ONNX); one training iteration (5 critic + 1
+  generator step at batch 128) takes ~0.3 s on 1 thread of this machine when it is not shared.
+* Multi-process training (`torchrun --nproc_per_node K`) splits the batch and all-reduces the gradients
+  over gloo (DDP's maths, written out because DDP's reducer does not support the gradient penalty's double
+  backward).
+"""
+
+_METRICS = """\
+## Metrics
+
+Tracks are compared as displacements from the neutral (normalised units x mean neutral scale = mm on a
+reference face); the distance of two tracks at a frame is the mean over the 68 landmarks of the Euclidean
+distance. Generated motions play on the reference face (normalised mean training neutral) from the start
+label's prototype (mean training apex displacement); composed sequences play on each held-out subject
+from its ground-truth start. "Held-out transitions" include the augmented X->Y ones (real X->Y takes only
+exist as the synthesiser's ground truth). The split is by subject (the last 3 of 12 held out).
+
+* **Specificity**: 39 pairs x 64 samples; each sample's per-frame distance to its nearest held-out
+  transition of the pair (nearest by frame average). *Real*: each held-out transition to its nearest other
+  transition (train or held-out) of the pair.
+* **Classification**: random forest (200 trees) on the flattened displacement tracks (every 3rd frame) of the
+  training transitions, 156 pair classes; accuracy on the generated samples per pair, averaged. Its
+  accuracy on the real held-out transitions is given for reference.
+* **Composed**: 5 sequences A->B->C->D x 3 held-out subjects x 64 samples, each transition starting from
+  the last generated frame; error per frame against the synthesiser's apex-to-apex transitions.
+* **Diversity**: mean pairwise distance of the 64 samples of a pair; *real*: of all real transitions of the
+  pair (all subjects).
+"""
+
+
+def _f(x, nd=2) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
+
+
+def render(results: dict, command: str, quick: bool) -> str:
+    lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
+    if quick:
+        lines += ["> **Quick run** (synthetic stand-in data, a few iterations): a smoke test of the pipeline, "
+                  "not a result.", ""]
+    lines += [f"Produced by `{command}` (numbers in `docs/results/gan.json`, curves in "
+              "`docs/results/gan_detail.json`).", "", "## Results (Table 5)", "",
+              "| rig | accuracy (gen.) | accuracy (real test) | specificity mm | real spread mm | diversity mm | "
+              "real diversity mm | composed error per transition mm |",
+              "|---|---|---|---|---|---|---|---|"]
+    for rig, r in results.items():
+        if "skipped" in r:
+            lines.append(f"| {rig} | skipped: {r['skipped']} |||||||")
+            continue
+        comp = ", ".join(_f(x) for x in r["composed_error_by_transition_mm"])
+        lines.append(f"| {rig} | {_f(100 * r['classification_mean'], 1)}% | {_f(100 * r['classification_real_test'], 1)}%"
+                     f" | {_f(r['specificity_mean_mm'])} | {_f(r['specificity_real_mm'])} | {_f(r['diversity_mm'])} | "
+                     f"{_f(r['diversity_real_mm'])} | {comp} |")
+    lines += ["", "Goal: accuracy >= 90%, specificity close to the real spread, composed error flat across "
+              "transitions. Paper (CoMA, Table 5): 83.9-93.5% accuracy by method; we report what we measure.", ""]
+    for rig, r in results.items():
+        if "skipped" in r:
+            continue
+        lines += [f"### {rig}", "",
+                  f"* data: `{r['data_source']}`; {r['train_transitions']} training / {r['test_transitions']} "
+                  f"held-out transitions; {r['pairs']} pairs ({r['pairs_without_held_out']} without a held-out "
+                  f"transition, left out of specificity), {r['samples_per_pair']} samples each",
+                  f"* training: `{r['train_command']}`: {r['train_iterations']} iterations, "
+                  f"{_f(r['train_cpu_wall_s'], 0)} s CPU wall time (1 thread, shared 2-core machine)",
+                  f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s (data {_f(r.get('data_wall_s'), 0)} s)", ""]
+        for img in r.get("images", []):
+            name = img.split("/")[-1]
+            lines.append(f"![{name}]({img.removeprefix('docs/')})")
+        lines.append("")
+    lines += [_METHOD, _METRICS, "## Reproduce", "",
+              "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
+              "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
+              "--iters N --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", ""]
+    return "\n".join(lines)
