@@ -261,3 +261,22 @@ def test_emotions_preset_on_toy(rig):
     data = build_preset("emotions", rig, frame_step=10, progress=False)
     assert len(data.subjects) == PRESETS["emotions"].subjects and len(data.takes) == 7 * len(data.subjects)
     assert data.labels == sorted(["neutral", "angry", "disgust", "fear", "happy", "sad", "surprise"])
+
+
+def test_procedural_rig_takes():
+    procedural = pytest.importorskip("training.data.procedural")
+    import warnings
+
+    rig = procedural.make_rig()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every recipe name exists on our rig
+        data = synthesise(rig, 2, ["eyebrow", "mouth_extreme", "happy"], seed=0, frame_step=3, progress=False)
+    for t in data.takes:
+        d = disp(t, data)
+        assert d[t.apex] > 2.0 and d[0] < 0.25 and d[-1] < 0.25, t.label
+    synth = Synthesiser(rig, noise_mm=0.0, jitter=0.0)
+    a, b = synth.subjects(2)
+    w = recipe_weights(rig, COMA_RECIPES["mouth_extreme"])[None]
+    da = synth.pose(a, w, None)[0] - synth.neutral(a)
+    db = synth.pose(b, w, None)[0] - synth.neutral(b)
+    assert np.linalg.norm(da - db) > 0.02 * np.linalg.norm(da)

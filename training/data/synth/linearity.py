@@ -6,7 +6,7 @@ other subject exactly. Deformation transfer makes the displacement depend on ide
 training subjects then reconstructs held-out subjects worse than the training ones. This script measures
 the relative reconstruction error ``||X - PCA_k(X)||_F / ||X||_F`` of dense displacements (mm, vertex
 noise off) for k = 38, 220 (capped at the rank available), on train and held-out subjects, with and
-without transfer, and writes ``docs/results/synth_linearity.json``::
+without transfer, and writes ``docs/results/synth_linearity_<rig>.json``::
 
     python -m training.data.synth.linearity --rig ict [--train 12 --test 6 --frame-step 8]
 """
@@ -78,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test", type=int, default=6)
     ap.add_argument("--frame-step", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=repo_root() / "docs" / "results" / "synth_linearity.json")
+    ap.add_argument("--out", type=Path, default=None, help="default docs/results/synth_linearity_<rig>.json")
     args = ap.parse_args(argv)
+    args.out = args.out or repo_root() / "docs" / "results" / f"synth_linearity_{args.rig}.json"
     res = measure(args.rig, args.train, args.test, args.frame_step, args.seed)
     res["command"] = (f"python -m training.data.synth.linearity --rig {args.rig} --train {args.train} "
                       f"--test {args.test} --frame-step {args.frame_step} --seed {args.seed}")

@@ -75,7 +75,11 @@ def build_preset(name: str, rig: str | Rig, seed: int = 0, frame_step: int = 1, 
 def rig_hash(rig: Rig) -> str:
     """A short hash of a rig's content (geometry, shapes, identity modes, class)."""
     h = hashlib.sha256(f"{type(rig).__module__}.{type(rig).__qualname__}|{rig.name}|{rig.shape_names}".encode())
-    for a in (rig.neutral, rig.faces, rig.landmarks, rig.shape_deltas, rig.identity_basis):
+    arrays = [rig.neutral, rig.faces, rig.landmarks, rig.shape_deltas, rig.identity_basis]
+    arrays += [v for k, v in sorted(vars(rig).items())  # extras of rig subclasses (e.g. jaw skinning)
+               if isinstance(v, np.ndarray) and not k.startswith("_")
+               and k not in ("neutral", "faces", "landmarks", "shape_deltas", "identity_basis")]
+    for a in arrays:
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:12]
 
