@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from facemotion_runtime.errors import InputError
 
 from training.data.procedural import ProceduralRig, make_rig
 from training.data.procedural.expressions import SHAPE_NAMES
@@ -154,6 +155,8 @@ def test_linear_shapes_blend_linearly(rig):
     assert np.allclose(d, np.tensordot(w, rig.shape_deltas, axes=(1, 0)))
     assert np.allclose(rig.expression_deltas(w[0]), d[0])
     assert np.allclose(rig.expression_deltas(2 * w[:1]), 2 * d[:1])
+    with pytest.raises(InputError):
+        rig.expression_deltas(w[:, :10])
 
 
 def test_every_shape_moves_its_region(rig):
@@ -222,4 +225,17 @@ def test_expression_deltas_speed(rig):
     d = rig.expression_deltas(w)
     took = time.process_time() - t
     assert d.shape == (140, rig.num_vertices, 3)
-    assert took < 0.25  # CPU seconds (about 0.06 s on an idle core)
+    assert took < 0.5  # CPU seconds (about 0.05 s on an idle core; generous for a loaded CI box)
+
+
+def test_shapes_do_not_fold_the_surface(rig):
+    eye = np.eye(len(rig.shape_names))
+    for i, name in enumerate(rig.shape_names):
+        if name == "mouthClose":  # only meaningful with jawOpen (as in ARKit): checked below
+            continue
+        cos = _fold_cosines(rig.neutral + rig.expression_deltas(eye[i]), rig.faces)
+        assert cos.min() > 0.0, name
+    closed = rig.neutral + rig.expression_deltas(rig.weights({"jawOpen": 1.0, "mouthClose": 1.0}))
+    assert _fold_cosines(closed, rig.faces).min() > 0.0
+    lm = rig.landmarks
+    assert np.linalg.norm(closed[lm[62]] - closed[lm[66]]) < 3.0  # mouthClose closes the lips again

@@ -8,7 +8,8 @@ Each shape is a displacement field (N, 3) mm at weight 1 on the neutral, made pr
   buccinator (mouthDimple), risorius (mouthStretch), levator labii (mouthUpperUp), depressor labii
   (mouthLowerDown), levator labii alaeque nasi (noseSneer), frontalis (browInnerUp, browOuterUp),
   corrugator (browDown), zygomaticus minor / orbicularis oculi (cheekSquint);
-* sphincters: orbicularis oris (mouthPucker, mouthFunnel, mouthPress) and oculi (eyeSquint);
+* sphincters: orbicularis oris (mouthPucker, mouthFunnel, mouthPress) and oculi (eyeSquint, and the
+  skin around a blink);
 * smooth regional fields: cheekPuff, mouthLeft/Right, mouthRoll*, mouthShrug*, mouthClose;
 * the jaw (jawOpen, jawForward, jawLeft, jawRight): posed as a rotation by :mod:`.jaw`; their
   ``shape_deltas`` rows are the pose at weight 1.
@@ -99,9 +100,10 @@ def _left_shapes(ctx: _Ctx) -> dict[str, np.ndarray]:
     puff_w = gaussian(p, (34.0, -54.0), (14.0, 15.0)) * ctx.front * ctx.left * (1 - 0.9 * _lip_band(ctx))
     out["cheekPuff"] = 10.0 * puff_w[:, None] * np.array([0.6, 0.0, 0.8])
     lips = _lip_band(ctx)
-    press = lips * ctx.left
-    out["mouthPress"] = np.stack([np.zeros(len(p)), -0.28 * (p[:, 1] - MOUTH_Y) * press
-                                  + 1.2 * press * ctx.lower - 0.6 * press * ctx.upper, -1.2 * press], 1)
+    press = lips * ctx.left  # the left half of orbicularis oris presses the lips together and thins them
+    out["mouthPress"] = sphincter(p, (0.0, MOUTH_Y), (60.0, 40.0), squeeze=(0.0, 0.3), forward=-1.3, mask=press)
+    out["mouthPress"][:, 1] += 1.2 * press * ctx.lower - 0.6 * press * ctx.upper
+    out["eyeBlink"] += sphincter(p, eye, (26.0, 20.0), squeeze=(0.03, 0.06), forward=0.3, mask=ctx.left)
     return out
 
 
@@ -136,19 +138,22 @@ def _central_shapes(ctx: _Ctx, open_delta: np.ndarray) -> dict[str, np.ndarray]:
                               + lower_lip[:, None] * np.array([0.0, 2.5, 2.0]))
     upper_lip = gaussian(p, (0.0, MOUTH_Y + 5), (22.0, 9.0)) * ctx.upper
     out["mouthShrugUpper"] = upper_lip[:, None] * np.array([0.0, 3.0, 1.5])
-    close = gaussian(p, (0.0, MOUTH_Y - 4), (32.0, 12.0)) * ctx.lower
+    close = gaussian(p, (0.0, MOUTH_Y - 4), (32.0, 12.0)) * ctx.front  # undoes jawOpen on the lips
     out["mouthClose"] = -open_delta * close[:, None]
     return out
 
 
-def build_shapes(grid: Grid, neutral: np.ndarray, jaw_w: np.ndarray, mirror: np.ndarray):
-    """(names, deltas (S, N, 3)) in :data:`SHAPE_NAMES` order."""
+def build_shapes(grid: Grid, neutral: np.ndarray, jaw_w: np.ndarray, mirror: np.ndarray,
+                 open_linear: np.ndarray | None = None):
+    """(names, deltas (S, N, 3)) in :data:`SHAPE_NAMES` order; ``open_linear`` is jawOpen's linear part."""
     ctx = _Ctx(grid, neutral, jaw_w)
     one, zero = np.ones(1), np.zeros(1)
     jaw = {"jawOpen": pose_jaw(neutral, jaw_w, one, zero, zero)[0],
            "jawLeft": pose_jaw(neutral, jaw_w, zero, one, zero)[0],
            "jawRight": pose_jaw(neutral, jaw_w, zero, -one, zero)[0],
            "jawForward": pose_jaw(neutral, jaw_w, zero, zero, one)[0]}
+    if open_linear is not None:
+        jaw["jawOpen"] = jaw["jawOpen"] + open_linear
     shapes = dict(jaw)
     shapes.update(_central_shapes(ctx, jaw["jawOpen"]))
     flip = np.array([-1.0, 1.0, 1.0])

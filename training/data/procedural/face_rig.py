@@ -7,6 +7,7 @@ vertices over the whole head and a neck stub, with open eyes and a lip slit (see
 from __future__ import annotations
 
 import numpy as np
+from facemotion_runtime.errors import InputError
 
 from ..rig import Rig
 from .expressions import build_shapes
@@ -40,7 +41,8 @@ class ProceduralRig(Rig):
         single = w.ndim == 1
         w = np.atleast_2d(w)
         if w.shape[-1] != len(self.shape_names):
-            raise ValueError(f"weights must have {len(self.shape_names)} columns (shape_names), got {w.shape}")
+            raise InputError(f"weights must have {len(self.shape_names)} columns (one per shape name), "
+                             f"got shape {w.shape}; build them with rig.weights({{name: weight}})")
         jaw_idx = [self.shape_index(n) for n in JAW_SHAPES]
         lin = np.ones(len(self.shape_names), bool)
         lin[jaw_idx] = False
@@ -62,10 +64,9 @@ def make_rig() -> ProceduralRig:
     neutral = positions(grid)
     mirror = mirror_map(grid)
     jaw_w = jaw_weights(grid, neutral)
-    names, deltas = build_shapes(grid, neutral, jaw_w, mirror)
     jaw_linear = np.zeros((len(JAW_SHAPES), len(neutral), 3))
     jaw_linear[JAW_SHAPES.index("jawOpen")] = lip_part(grid, neutral, jaw_w)
-    deltas[names.index("jawOpen")] += jaw_linear[JAW_SHAPES.index("jawOpen")]
+    names, deltas = build_shapes(grid, neutral, jaw_w, mirror, jaw_linear[JAW_SHAPES.index("jawOpen")])
     rig = ProceduralRig(
         name="procedural",
         neutral=neutral,
