@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -41,22 +42,31 @@ def _goals(r: dict) -> dict:
     return g
 
 
-def run(quick: bool, out: Path, thread_counts: list[int]) -> dict:
+def _stage(msg: str, t0: float) -> None:
+    print(f"[{time.time() - t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+
+
+def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = None) -> dict:
     from . import measure
 
     t_start = time.time()
     load_before = os.getloadavg()
-    reps = 3 if quick else 25
+    reps = repeats or (3 if quick else 20)
     res: dict = {"quick": quick, "machine": machine_info(), "threads": thread_counts}
+    _stage("sgemm peak", t_start)
     res["sgemm"] = {str(t): sgemm_gflops(t, n=1024 if quick else 2048, repeats=3 if quick else 7)
                     for t in thread_counts}
     peak = {k: v["peak_gflops"] for k, v in res["sgemm"].items()}
     res["sgemm_peak_gflops"] = peak
+    _stage("faces and models", t_start)
     faces = setups(include_subdivided=not quick, include_ict=not quick)
     res["faces"] = [{"name": s.face.name, "vertices": s.face.num_vertices, "models_dir": str(s.models_dir),
                      "note": s.note} for s in faces]
     main = faces[0]
-    res["transition"] = {s.face.name: measure.transitions(s, thread_counts, reps, warmup=1 if quick else 2)
+    # >= 20 runs on the bundled and the ICT face; the subdivided face (vertex scaling only) gets 5
+    _stage("30-frame transitions", t_start)
+    res["transition"] = {s.face.name: measure.transitions(s, thread_counts, reps if s.face.num_vertices < 20000 else 5,
+                                                          warmup=1 if quick or s.face.num_vertices >= 20000 else 2)
                          for s in faces}
     tr = res["transition"][main.face.name]
     res["transition_ms"] = {t: tr[t]["api"]["median_ms"] for t in tr}
@@ -65,27 +75,36 @@ def run(quick: bool, out: Path, thread_counts: list[int]) -> dict:
     res["speedup_vs_torch"] = {t: tr[t]["speedup_vs_torch"] for t in tr}
     res["frames_per_s"] = {t: tr[t]["api"]["frames_per_s"] for t in tr}
     batches = [1, 8, 30] if quick else [1, 8, 30, 64, 128]
-    res["decoder"] = {s.face.name: measure.decoder_throughput(s, thread_counts, batches, reps, peak)
+    _stage("decoder throughput", t_start)
+    res["decoder"] = {s.face.name: measure.decoder_throughput(s, thread_counts, batches if s.face.num_vertices < 20000
+                                                              else batches[:3], reps, peak)
                       for s in (faces if not quick else faces[:1])}
     d30 = {t: next(r for r in res["decoder"][main.face.name]["by_threads"][t] if r["batch"] == 30)
            for t in res["decoder"][main.face.name]["by_threads"]}
     res["decoder_flops_per_frame"] = res["decoder"][main.face.name]["flops_per_frame_onnx"]["total"]
     res["decoder_gflops"] = {t: r["gflops"] for t, r in d30.items()}
     res["decoder_fraction_of_sgemm_peak"] = {t: r["fraction_of_sgemm_peak"] for t, r in d30.items()}
+    _stage("decoder profile", t_start)
     res["decoder_profile"] = measure.decoder_profile(main, runs=2 if quick else 10)
+    _stage("decode-chunk sweep", t_start)
     res["chunk_sweep"] = measure.chunk_sweep(main, [1, 30] if quick else [1, 2, 4, 8, 16, 30], reps)
     res["import_s"] = measure.import_times()
+    _stage("frame scaling", t_start)
     res["frame_scaling"] = measure.frame_scaling(main, [1, 2] if quick else [1, 4, 10, 21], reps)
+    _stage("cold start", t_start)
     res["cold_start"] = measure.cold_start(main.models_dir, 1 if quick else 7)
     res["cold_start_s"] = res["cold_start"]["median"]["cold_start_s"]
-    frames = [30, 59] if quick else [30, 150, 600, 2400]
+    frames = [30, 59] if quick else [30, 150, 600, 1200]
+    _stage("peak RSS", t_start)
     res["rss"] = measure.peak_rss(main.models_dir, frames, with_load=not quick)
     mem = {r["frames"]: r["maxrss_mb"] for r in res["rss"]["memory"]}
     stream = {r["frames"]: r["maxrss_mb"] for r in res["rss"]["stream"]}
     res["peak_rss_mb"] = mem[max(f for f in mem if f <= 610)]
     res["peak_rss_stream_mb"] = stream[max(f for f in stream if f <= 610)]
     res["rss_growth_mb_stream"] = stream[max(f for f in stream if f <= 610)] - stream[min(stream)]
+    _stage("RSS by chunk", t_start)
     res["rss_by_chunk"] = measure.rss_by_chunk(main.models_dir, 59 if quick else 600, [4] if quick else [1, 4, 8, 64])
+    _stage("wheel", t_start)
     res["wheel"] = {"wheel_mb": None, "note": "skipped in --quick"} if quick else measure.wheel_size()
     res["wheel_mb"] = res["wheel"]["wheel_mb"]
     res["goals"] = _goals(res)
@@ -101,16 +120,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="< 60 s smoke run into a temporary folder")
     ap.add_argument("--out", type=Path, default=None, help="folder for performance.json (quick: a temp dir)")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--repeats", type=int, default=None, help="timed runs per measurement (default 20; quick 3)")
     args = ap.parse_args(argv)
     if args.quick:
         out = args.out or Path(tempfile.mkdtemp(prefix="facemotion-bench-"))
     else:
         out = args.out or REPO / "docs" / "results"
-    res = run(args.quick, out, args.threads)
-    if not args.quick and args.out is None:
+    res = run(args.quick, out, args.threads, args.repeats)
+    if not args.quick:
         from .report import write_report
 
-        write_report(res, REPO / "docs" / "performance.md", REPO / "docs" / "img")
+        docs = REPO / "docs" if args.out is None else out
+        write_report(res, docs / "performance.md", docs / "img")
     print(json.dumps({k: res[k] for k in ("transition_ms", "torch_eager_ms", "speedup_vs_torch", "decoder_gflops",
                                            "sgemm_peak_gflops", "cold_start_s", "peak_rss_mb", "wheel_mb")}, indent=1))
     print(f"results: {out / 'performance.json'} ({res['elapsed_s']:.0f} s)")
