@@ -73,8 +73,8 @@ def _left_shapes(ctx: _Ctx) -> dict[str, np.ndarray]:
     out["eyeLookOut"] = eye_win[:, None] * np.array([1.6, 0.0, -0.4])
     out["eyeSquint"] += sphincter(p, eye, (24.0, 18.0), squeeze=(0.05, 0.16), forward=0.6,
                                   mask=smoothstep(EYE_Y + 2, EYE_Y - 4, p[:, 1]) * ctx.left)
-    out["mouthSmile"] = linear_muscle(p, corner + np.array([22.0, 32.0, -28.0]), corner, 11.0, cone=42)
-    out["mouthFrown"] = linear_muscle(p, corner + np.array([11.0, -30.0, -16.0]), corner, 5.5, cone=38)
+    out["mouthSmile"] = linear_muscle(p, corner + np.array([22.0, 32.0, -28.0]), corner, 13.0, cone=45)
+    out["mouthFrown"] = linear_muscle(p, corner + np.array([11.0, -30.0, -16.0]), corner, 6.5, cone=40)
     out["mouthDimple"] = linear_muscle(p, corner + np.array([8.0, 8.0, -34.0]), corner, 5.0, cone=35)
     out["mouthStretch"] = linear_muscle(p, corner + np.array([28.0, -10.0, -26.0]), corner, 7.5, cone=40)
     lip_up = s(11.0, MOUTH_Y + 5)

@@ -3,7 +3,9 @@
 * :func:`linear_muscle` - a muscle from a bony ``attach`` point to a skin ``insert`` point pulls the
   skin in a cone around its axis towards the attachment; angular fall-off ``cos(angle / cone * pi/2)``,
   radial fall-off rising from the attachment to ``start`` (a fraction of the muscle length) and falling
-  to zero at ``reach`` (a multiple of it). At contraction 1 the peak displacement is ``amount`` mm.
+  to zero at ``reach`` (a multiple of it). Both fall-offs are squared (Waters' cosines, made C1 at the
+  edge of the zone so the skin shows no crease there). At contraction 1 the peak displacement is
+  ``amount`` mm.
 * :func:`sphincter` - an elliptical ring muscle (orbicularis oris / oculi) squeezes the skin towards
   its centre in the face plane (per-axis factors) and pushes it forward, with an elliptical cosine
   fall-off.
@@ -40,10 +42,10 @@ def linear_muscle(points: np.ndarray, attach, insert, amount: float, *, cone: fl
     dist = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
     cosang = np.clip(rel @ axis / (dist * length), -1, 1)
     ang = np.arccos(cosang) / np.deg2rad(cone)
-    angular = np.where(ang < 1, np.cos(ang * np.pi / 2), 0.0)
+    angular = np.where(ang < 1, np.cos(ang * np.pi / 2), 0.0) ** 2
     rs, rf = start * length, reach * length
     radial = np.where(dist < rs, np.cos((1 - dist / rs) * np.pi / 2),
-                      np.where(dist < rf, np.cos((dist - rs) / (rf - rs) * np.pi / 2), 0.0))
+                      np.where(dist < rf, np.cos((dist - rs) / (rf - rs) * np.pi / 2), 0.0)) ** 2
     k = angular * radial
     if mask is not None:
         k = k * mask
