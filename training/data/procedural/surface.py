@@ -1,10 +1,11 @@
-"""The procedural head surface: a (row, column) grid over the front and sides of a head, with slits.
+"""The procedural head surface: a (row, column) grid all round a head and neck stub, with slits.
 
 Coordinates (mm): x to the subject's left, y up (0 at the eye line), z out of the face. The head is
-swept by horizontal superellipse rings (half-width ``w``, front depth ``d``, back depth ``b``) along
-a sagittal profile from under the chin over the forehead to the crown. A row is one ring (profile arc
-length ``s``, mm); a column is one ring angle ``theta`` (0 at the midline, + to the subject's left),
-denser at the centre of the face. Rows are denser around the eyes and the mouth.
+swept by horizontal polar-superellipse rings (half-width ``w``, front depth ``d``, back depth ``b``)
+along a sagittal profile from the neck, under the chin, over the face and forehead to the crown. A row
+is one ring (profile arc length ``s``, mm); a column is one ring angle ``theta`` (0 at the midline,
++ to the subject's left, the seam at the back), denser at the face. Rows are denser around the eyes
+and the mouth. A fan closes the crown (the last vertex); the neck end is the only open boundary.
 
 Three *slits* lie on grid rows: the two eye lines and the lip line. Their interior vertices are
 duplicated; the originals belong to the upper lid / upper lip, the copies (appended after the grid
