@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -221,6 +222,17 @@ def test_cli(rig, tmp_path, monkeypatch):
     assert len(data.takes) == 156 and data.takes[0].apex is not None
     tr = FaceData.load(tmp_path / "coma-like-toy-seed0-transitions.npz")
     assert {(t.label, t.end_label) for t in tr.takes} == {("eyebrow", "neutral")} and len(tr.takes) == 12
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("training.data.augment") is None, reason="no training.data.augment")
+def test_cli_augment_hook(rig, tmp_path, monkeypatch):
+    from training.data import build
+
+    monkeypatch.setattr(build, "get_rig", lambda name: rig)
+    assert build.main(["--preset", "emotions", "--rig", "toy", "--out", str(tmp_path), "--frame-step", "12",
+                       "--augment", "--quiet"]) == 0
+    assert (tmp_path / "emotions-toy-seed0-augmented-transitions.npz").is_file()
 
 
 @needs_ict

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     try:
+        preset = get_preset(args.preset)
+        pairs = parse_pairs(args.transitions, preset.labels) if args.transitions else None
         rig = get_rig(args.rig)
         stem = f"{args.preset}-{rig.name}-seed{args.seed}"
         t0 = time.perf_counter()
@@ -58,10 +60,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{stem}: {len(data.subjects)} subjects, {len(data.takes)} takes, {frames} frames, "
               f"{data.num_vertices} vertices, {time.perf_counter() - t0:.1f} s")
         print("wrote", data.save(args.out / f"{stem}.npz"))
-        if args.transitions:
-            pairs = parse_pairs(args.transitions, get_preset(args.preset).labels)
-            tr = preset_transitions(args.preset, rig, pairs, seed=args.seed, progress=not args.quiet)
-            print("wrote", tr.save(args.out / f"{stem}-transitions.npz"), f"({len(tr.takes)} transitions)")
         if args.coma_layout:
             print("wrote", write_coma_layout(data, args.out / "coma", units=args.units, progress=not args.quiet))
         if args.augment:  # hook: the augmentation module is another engineer's
@@ -70,9 +68,18 @@ def main(argv: list[str] | None = None) -> int:
             except ImportError as exc:
                 raise FaceMotionError(f"--augment needs training.data.augment ({exc})") from None
             apexes = {(t.subject, t.label): t.apex for t in data.takes if t.apex is not None}
-            aug = augment.augment(data, get_preset(args.preset).labels, seed=args.seed, apexes=apexes,
+            aug = augment.augment(data, preset.labels, seed=args.seed, apexes=apexes,
                                   progress=not args.quiet)
             print("wrote", aug.save(args.out / f"{stem}-augmented-transitions.npz"))
+        if args.transitions:
+            n_pairs = len(pairs) if pairs else len(preset.labels) * (len(preset.labels) - 1)
+            num_vertices = data.num_vertices
+            del data  # free the expression takes before building the transitions
+            gb = preset.subjects * n_pairs * 30 * num_vertices * 12 / 1e9
+            print(f"transitions: {preset.subjects} subjects x {n_pairs} pairs, ~{gb:.1f} GB in memory "
+                  f"(about 3x that while saving)")
+            tr = preset_transitions(args.preset, rig, pairs, seed=args.seed, progress=not args.quiet)
+            print("wrote", tr.save(args.out / f"{stem}-transitions.npz"), f"({len(tr.takes)} transitions)")
     except FaceMotionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
