@@ -80,7 +80,7 @@ class FaceData:
             "take_end": np.asarray([t.end_label or "" for t in self.takes]),
             "take_apex": np.asarray([-1 if t.apex is None else t.apex for t in self.takes], dtype=np.int64),
             "take_length": np.asarray([len(t.vertices) for t in self.takes], dtype=np.int64),
-            "vertices": np.concatenate([t.vertices for t in self.takes]).astype(np.float32)
+            "vertices": np.concatenate([t.vertices for t in self.takes], dtype=np.float32)
             if self.takes else np.zeros((0, self.num_vertices, 3), np.float32),
         }
         tmp = path.with_name(path.name + ".tmp.npz")
