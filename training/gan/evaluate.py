@@ -64,7 +64,8 @@ def evaluate_rig(data: EvalData, checkpoint: Path, samples: int = SAMPLES, seed:
     all_disp = np.concatenate([train_disp, test_disp])  # diversity of the real data: all subjects
     all_start = np.concatenate([data.train.start, data.test.start])
     all_end = np.concatenate([data.train.end, data.test.end])
-    rf = metrics.fit_classifier(train_disp, metrics.pair_classes(data.train.start, data.train.end, L), seed)
+    rf = metrics.fit_classifier(train_disp, metrics.pair_classes(data.train.start, data.train.end, L), seed,
+                                trees=20 if samples < SAMPLES else 200)
     real_acc = float(np.mean(rf.predict(metrics.track_features(test_disp))
                              == metrics.pair_classes(data.test.start, data.test.end, L)))
     spec_curves, real_curves, accs, div, div_real, skipped = [], [], [], [], [], 0
@@ -106,6 +107,7 @@ def evaluate_rig(data: EvalData, checkpoint: Path, samples: int = SAMPLES, seed:
                    "composed": comp.tolist()},
         "train_transitions": len(data.train), "test_transitions": len(data.test), "data_source": data.source,
         "train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
+        "train_config": {k: ck["config"][k] for k in ("lr", "batch", "n_critic", "gp_weight", "alpha_adv", "alpha_rec")},
         "train_cpu_wall_s": ck.get("wall_time_s"), "eval_wall_s": time.perf_counter() - t0,
     }
 
@@ -157,8 +159,8 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
     for rig in rigs:
         t0 = time.perf_counter()
         if quick:
-            data = synthetic_data(seed=seed)
-            cfg = TrainConfig(iters=iters or 30, batch=32, seed=seed, log_every=10, ckpt_every=10**9)
+            data = synthetic_data(num_labels=4, subjects=4, per_pair=1, seed=seed)
+            cfg = TrainConfig(iters=iters, batch=16, seed=seed, log_every=5, ckpt_every=10**9, n_critic=2)
         else:
             try:
                 data = rig_data(rig, runs / rig)
@@ -203,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     rigs = ["synthetic"] if args.quick else [r for r in args.rigs.split(",") if r]
     runs = args.runs or (cache_root() / ("quick" if args.quick else ""))
-    iters = args.iters if args.iters is not None else (30 if args.quick else TrainConfig.iters)
+    iters = args.iters if args.iters is not None else (15 if args.quick else TrainConfig.iters)
     command = "python -m training.gan.evaluate " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed)
     for rig, rec in res.items():

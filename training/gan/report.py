@@ -22,7 +22,9 @@ _METHOD = """\
   The amplitude is therefore trained adversarially (critic input) **and** by the L1 term.
 * **Losses**: WGAN-GP, lambda = 10 on interpolates in the tangent space (and amplitude), n_critic = 5;
   generator `1 * L_adv + 10 * L_r`, L_r = L1 between a generated sample and a real one of the same label
-  pair in the tangent space (+ its log-amplitude). Adam lr 1e-4, betas (0.5, 0.9), batch 128.
+  pair in the tangent space (+ its log-amplitude). Adam betas (0.5, 0.9). The paper's lr 1e-4 and batch
+  128 are the `TrainConfig` defaults; the runs below say what they used (on this shared 2-core CPU a 15-minute
+  run only reaches a few hundred iterations, so they use lr 5e-4 and batch 64 to get more, faster, steps).
 * Sized for CPU: the generator is ~0.22 M parameters (< 1 MB ONNX); one training iteration (5 critic + 1
   generator step at batch 128) takes ~0.3 s on 1 thread of this machine when it is not shared.
 * Multi-process training (`torchrun --nproc_per_node K`) splits the batch and all-reduces the gradients
@@ -85,7 +87,8 @@ def render(results: dict, command: str, quick: bool) -> str:
                   f"held-out transitions; {r['pairs']} pairs ({r['pairs_without_held_out']} without a held-out "
                   f"transition, left out of specificity), {r['samples_per_pair']} samples each",
                   f"* training: `{r['train_command']}`: {r['train_iterations']} iterations, "
-                  f"{_f(r['train_cpu_wall_s'], 0)} s CPU wall time (1 thread, shared 2-core machine)",
+                  f"{_f(r['train_cpu_wall_s'], 0)} s CPU wall time (1 thread, shared 2-core machine); "
+                  f"config {r.get('train_config')}",
                   f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s (data {_f(r.get('data_wall_s'), 0)} s)", ""]
         for img in r.get("images", []):
             name = img.split("/")[-1]

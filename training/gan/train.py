@@ -239,13 +239,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-critic", type=int, default=5)
+    ap.add_argument("--lr", type=float, default=TrainConfig.lr, help="Adam learning rate (paper: 1e-4)")
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop early after this wall time")
     ap.add_argument("--resume", action="store_true", help="continue from DIR/last.pt")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic,
+    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic, lr=args.lr,
                       ckpt_every=args.ckpt_every, max_minutes=args.max_minutes)
     command = "python -m training.gan.train " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
