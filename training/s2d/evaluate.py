@@ -40,13 +40,13 @@ class Settings:
     quick: bool = False
     folds: int = 4
     max_folds: dict = field(default_factory=dict)  # rig -> run only the first n folds of each k-fold
-    coma_step: int = 6  # frame sub-sampling of coma-like
-    emo_step: int = 12  # frame sub-sampling of emotions
+    coma_step: int = 10  # frame sub-sampling of coma-like
+    emo_step: int = 20  # frame sub-sampling of emotions
     seed: int = 0
-    s2d_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 3.0})
-    n3dmm_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 2.0})
+    s2d_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 3.5})
+    n3dmm_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 2.5})
     dl_atoms: int = 220
-    dl_iter: int = 5
+    dl_iter: int = 3
     methods: tuple[str, ...] = ("S2D-Dec", "PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM")
     extras_rig: str | None = None  # cross / transfer / ablation on this rig (default: the first)
     transfer_targets: int = 8
@@ -144,29 +144,27 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
                     f"{len(emo.subjects)} subjects x {len(emo.labels)} labels, "
                     f"{sum(len(t.vertices) for t in emo.takes)} frames (frame_step {s.emo_step}); "
                     f"{coma.num_vertices} vertices")
-    plan = [("expression", lambda: P.expression_folds(coma, s.folds)[:nf], coma),
-            ("identity", lambda: P.identity_folds(coma, s.folds)[:nf], coma),
-            ("expression_holdout", lambda: [P.expression_holdout(emo, 2, s.seed)], emo),
-            ("identity_holdout", lambda: [P.identity_holdout(emo, 10, s.seed)], emo)]
     extras = rig == (s.extras_rig or s.rigs[0])
-    for i, (proto, make_splits, _) in enumerate(plan):
-        stats[proto], info[proto] = run_splits(make_splits(), factories, f"{rig}/{proto}")
+
+    def run(proto: str, splits: list[P.Split], figures: bool = False, keep: dict | None = None) -> None:
+        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", keep=keep)
         res[proto] = {m: st.summary() for m, st in stats[proto].items()}
-        write_outputs(state, s, out, figures=i in (0, len(plan) - 1))
+        write_outputs(state, s, out, figures=figures)
+
+    # most important first, so a run cut short still has Table 1's two main protocols
+    run("expression", P.expression_folds(coma, s.folds)[:nf], figures=True)
+    run("identity", P.identity_folds(coma, s.folds)[:nf], figures=True)
     if extras:
         trained: dict = {}
-        stats["cross"], info["cross"] = run_splits([P.Split("train coma-like, test emotions", coma, emo)],
-                                                   factories, f"{rig}/cross", keep=trained)
-        res["cross"] = {m: st.summary() for m, st in stats["cross"].items()}
-        write_outputs(state, s, out, figures=False)
+        run("cross", [P.Split("train coma-like, test emotions", coma, emo)], keep=trained)
         _transfer(rig, s, trained, res, stats, info)
         del trained
-        write_outputs(state, s, out, figures=False)
-        stats["cross_reverse"], info["cross_reverse"] = run_splits(
-            [P.Split("train emotions, test coma-like", emo, coma)], factories, f"{rig}/cross_reverse")
-        res["cross_reverse"] = {m: st.summary() for m, st in stats["cross_reverse"].items()}
-        write_outputs(state, s, out, figures=False)
         _ablation(rig, s, coma, res, stats, info)
+        write_outputs(state, s, out, figures=False)
+    run("expression_holdout", [P.expression_holdout(emo, 2, s.seed)])
+    run("identity_holdout", [P.identity_holdout(emo, 10, s.seed)], figures=True)
+    if extras:
+        run("cross_reverse", [P.Split("train emotions, test coma-like", emo, coma)])
     info["seconds"] = time.time() - t_rig
     write_outputs(state, s, out)
 
@@ -206,6 +204,40 @@ def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, inf
     info["ablation"]["splits"].append("L_dr + L_pr (weighted) = S2D-Dec of that fold in the expression protocol")
 
 
+def _parallel(argv: list[str], rigs: tuple[str, ...], jobs: int, state: dict, s: Settings, out: Path) -> int:
+    """One child process per rig (at most ``jobs`` at a time); the last report merges every rig."""
+    import subprocess
+
+    from .report import merged_state, write_outputs
+
+    base, skip = [], False
+    for x in argv:  # drop --rigs / --jobs (and their values) from the children's arguments
+        if skip:
+            skip = False
+            continue
+        if x in ("--rigs", "--jobs"):
+            skip = True
+            continue
+        if x.startswith(("--rigs=", "--jobs=")):
+            continue
+        base.append(x)
+    running: list[subprocess.Popen] = []
+    codes = []
+    for rig in rigs:
+        while len(running) >= jobs:
+            running[0].wait()
+            codes.append(running.pop(0).returncode)
+        running.append(subprocess.Popen([sys.executable, "-m", "training.s2d.evaluate", *base, "--rigs", rig,
+                                         "--extras-rig", s.extras_rig or rigs[0]]))
+    codes += [p.wait() for p in running]
+    cached = merged_state(state, rigs)
+    for k in ("results", "stats", "info", "mesh"):
+        state[k] = {r: cached[k][r] for r in rigs if r in cached[k]}
+    if state["results"]:
+        write_outputs(state, s, out)
+    return max(codes) if codes else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="S2D-Dec evaluation (paper Tables 1-4, Figs. 4-5).")
     p.add_argument("--quick", action="store_true", help="CI-sized run: tiny data, one fold, seconds of training")
@@ -214,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-folds", default="", help="e.g. 'ict=2': run only the first folds of a rig's k-folds")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods")
     p.add_argument("--toy", action="store_true", help="use the built-in toy data instead of the synthesiser")
+    p.add_argument("--extras-rig", default=None, help="rig of the cross / transfer / ablation tests (default: first)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="run the rigs in this many parallel processes (one thread each), then merge")
     p.add_argument("--notes", default=None, help="a markdown file: the discussion paragraph of s2d.md")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite the outputs from the cached results of an earlier run with the same settings")
@@ -228,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         s.max_folds[rig] = int(n)
     if a.methods:
         s.methods = tuple(a.methods.split(","))
+    if a.extras_rig:
+        s.extras_rig = a.extras_rig
     s.command = "python -m training.s2d.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.notes:
         s.notes = Path(a.notes).read_text().strip()
@@ -246,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         state["settings"]["command"] = cached["settings"].get("command", s.command) if "settings" in cached else s.command
         write_outputs(state, s, out)
         return 0
+    if a.jobs > 1 and len(rigs) > 1:
+        return _parallel(argv if argv is not None else sys.argv[1:], rigs, a.jobs, state, s, out)
     for rig in rigs:
         evaluate_rig(rig, s, out, state)
     _log(f"done in {time.time() - state['started']:.0f} s; wrote {out / 's2d.md'}")

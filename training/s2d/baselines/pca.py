@@ -49,9 +49,11 @@ def frames_pca(fs: FrameSet, k: int, seed: int = 0):
     """
     key = (id(fs.dense), fs.dense.shape)
     hit = _MEMO.get(key)
-    if hit is None or hit[0] is not fs.dense or len(hit[1][1]) < min(k, len(fs) - 1):
-        _MEMO.clear()
-        hit = (fs.dense, pca_basis(fs.dense.reshape(len(fs), -1), max(k, 400), seed))
+    if hit is None or hit[0] is not fs.dense or hit[2] < min(k, len(fs) - 1):
+        if len(_MEMO) >= 2:  # a split's fit part and all its training frames
+            _MEMO.pop(next(iter(_MEMO)))
+        asked = max(k, 400)
+        hit = (fs.dense, pca_basis(fs.dense.reshape(len(fs), -1), asked, seed), min(asked, len(fs) - 1))
         _MEMO[key] = hit
     mean, comps, var, total = hit[1]
     return mean, comps[:k], var[:k], total
