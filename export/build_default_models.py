@@ -1,7 +1,7 @@
 """Train the default models on our procedural face and export them into ``models/``.
 
     python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 12]
-        [--s2d-frame-step 4] [--gan-iters 600] [--threads 1] [--quick]
+        [--s2d-frame-step 4] [--gan-iters 600] [--threads 1] [--reuse] [--quick]
 
 The one documented way to produce what ships (only our own procedural face feeds it):
 
@@ -57,12 +57,16 @@ def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int
     return train_s2d(data, cfg)
 
 
-def train_generator(data, work: Path, iters: int, seed: int, threads: int, command: str) -> tuple[Path, object]:
+def train_generator(data, work: Path, iters: int, seed: int, threads: int, command: str,
+                    reuse: bool = False) -> tuple[Path, object]:
     from training.data.augment import augment
     from training.data.synth.presets import get_preset
+    from training.data.transitions import Transitions
     from training.gan.train import TrainConfig, train
 
     torch.set_num_threads(threads)
+    if reuse and (work / "gan" / "final.pt").is_file() and (work / "transitions.npz").is_file():
+        return work / "gan" / "final.pt", Transitions.load(work / "transitions.npz")
     trans = augment(data, get_preset(PRESET).labels, seed=seed)
     trans_path = trans.save(work / "transitions.npz")
     ckpt = train(trans_path, work / "gan", TrainConfig(iters=iters, seed=seed, ckpt_every=max(50, iters // 5)),
@@ -102,7 +106,8 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 
 
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
-          gan_iters: int, threads: int, command: str, results: Path | None) -> dict:
+          gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False) -> dict:
+    """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report."""
     from training.data.synth.presets import cached_preset
     from training.s2d.checkpoint import load_checkpoint
 
@@ -113,15 +118,20 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     print(f"[1/5] data: {PRESET} on rig '{RIG}' (seed {seed})", file=sys.stderr)
     data = cached_preset(PRESET, RIG, seed=seed)
     print(f"[2/5] S2D-Dec: {len(data.takes)} takes, {data.num_vertices} vertices", file=sys.stderr)
-    s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command)
+    s2d = work / "s2d" / "best.pt"
+    if not (reuse and s2d.is_file()):
+        s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command)
     t_s2d = time.time()
     print("[3/5] Motion3DGAN", file=sys.stderr)
-    gan, trans = train_generator(data, work, gan_iters, seed, threads, command)
+    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse)
     t_gan = time.time()
     print(f"[4/5] export into {out}", file=sys.stderr)
     export_decoder_checkpoint(s2d, out / DECODER_FILE, face=out / FACE_FILE)
-    export_generator_checkpoint(gan, out / GENERATOR_FILE)
+    export_generator_checkpoint(gan, out / GENERATOR_FILE,
+                                training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
     write_manifest(out, [GENERATOR_FILE, DECODER_FILE, FACE_FILE])
+    for name in (GENERATOR_FILE, DECODER_FILE, FACE_FILE, "manifest.json"):
+        (out / name).chmod(0o644)  # atomic writes create 0600 temporaries; the wheel must ship readable files
     print("[5/5] checks", file=sys.stderr)
     from facemotion_runtime import FaceMotion
 
@@ -129,7 +139,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     seq = fm.generate(["neutral", fm.labels[1], fm.labels[3]], seed=0)
     sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
     report = {
-        "command": command, "preset": PRESET, "rig": RIG, "seed": seed,
+        "command": command, "reused_checkpoints": reuse, "preset": PRESET, "rig": RIG, "seed": seed,
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
@@ -155,6 +165,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
     ap.add_argument("--gan-iters", type=int, default=600)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--reuse", action="store_true",
+                    help="re-export the checkpoints already in --work instead of training again")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     args = ap.parse_args(argv)
     command = "python -m export.build_default_models " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
@@ -164,7 +176,8 @@ def main(argv: list[str] | None = None) -> None:
         report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None)
     else:
         report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
-                       args.gan_iters, args.threads, command, REPO / "docs" / "results" / "export_parity.json")
+                       args.gan_iters, args.threads, command, REPO / "docs" / "results" / "export_parity.json",
+                       args.reuse)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

@@ -43,8 +43,9 @@ def export_generator(module: torch.nn.Module, path: str | os.PathLike, *, labels
     return export_onnx(module, example_inputs(2, latent_dim, len(labels)), path, INPUTS, OUTPUTS, meta)
 
 
-def export_generator_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike) -> Path:
-    """Export a ``training.gan`` checkpoint."""
+def export_generator_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike,
+                                training_data: str | None = None) -> Path:
+    """Export a ``training.gan`` checkpoint (``training_data`` overrides the checkpoint's data source)."""
     from training.gan.train import load_checkpoint, load_generator
 
     ckpt = load_checkpoint(checkpoint)
@@ -53,7 +54,7 @@ def export_generator_checkpoint(checkpoint: str | os.PathLike, path: str | os.Pa
     protos = np.asarray(ckpt["prototypes"], dtype=np.float64)
     return export_generator(module, path, labels=labels, prototypes=protos, frames=30,
                             latent_dim=int(ckpt["model_config"].get("noise_dim", 128)),
-                            training_data=str(ckpt.get("data_source", "")),
+                            training_data=training_data or str(ckpt.get("data_source", "")),
                             training_command=str(ckpt.get("train_command", "")))
 
 
