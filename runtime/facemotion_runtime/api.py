@@ -6,7 +6,8 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    of the track normalised by the face's neutral landmarks), ``z`` from ``np.random.default_rng(seed)``;
 2. each motion is re-sampled in SRVF time to ``frames`` frames (:func:`~.srvf.resample_srvf`) and played
    with :func:`~.motion.landmark_track` from the previous transition's last frame (the first starts at
-   the neutral landmarks plus the first label's prototype apex displacement), reference = the neutral
+   the neutral landmarks, or for a non-neutral first label the neutral plus its prototype apex
+   displacement (generator metadata ``prototypes``)), reference = the neutral
    landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
    batches of ``chunk`` frames, added to the neutral mesh (:func:`~.motion.displace`).
@@ -124,9 +125,11 @@ class FaceMotion:
         return Motion(sphere.normalise_point(srvf), np.maximum(amp.astype(np.float64), 0.0))
 
     def _start_landmarks(self, label_id: int, neutral_lm: np.ndarray) -> np.ndarray:
+        """The neutral landmarks, or for another label its prototype apex on this face."""
         gc = self.bundle.generator_contract
-        proto = gc.prototypes[label_id]
-        return neutral_lm + proto * normalise(neutral_lm).scale
+        if gc.labels[label_id] == "neutral":
+            return np.array(neutral_lm, dtype=np.float64)
+        return neutral_lm + gc.prototypes[label_id] * normalise(neutral_lm).scale
 
     def _play(self, motion: Motion, frames: int, start: np.ndarray, neutral_lm: np.ndarray) -> np.ndarray:
         """One motion re-sampled to ``frames`` frames and played from ``start``: (frames, 68, 3) mm."""
