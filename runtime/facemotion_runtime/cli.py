@@ -143,4 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("facemotion: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except BrokenPipeError:  # e.g. `facemotion info | head`
+        sys.stderr.close()
+        raise SystemExit(0) from None
     return 0
