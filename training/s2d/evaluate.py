@@ -221,6 +221,9 @@ def _parallel(argv: list[str], rigs: tuple[str, ...], jobs: int, state: dict, s:
         if x.startswith(("--rigs=", "--jobs=")):
             continue
         base.append(x)
+    import os
+
+    env = {**os.environ, "FACEMOTION_S2D_COMMAND": s.command}  # the docs show this (parent) command
     running: list[subprocess.Popen] = []
     codes = []
     for rig in rigs:
@@ -228,7 +231,7 @@ def _parallel(argv: list[str], rigs: tuple[str, ...], jobs: int, state: dict, s:
             running[0].wait()
             codes.append(running.pop(0).returncode)
         running.append(subprocess.Popen([sys.executable, "-m", "training.s2d.evaluate", *base, "--rigs", rig,
-                                         "--extras-rig", s.extras_rig or rigs[0]]))
+                                         "--extras-rig", s.extras_rig or rigs[0]], env=env))
     codes += [p.wait() for p in running]
     cached = merged_state(state, rigs)
     for k in ("results", "stats", "info", "mesh"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 from .report import EXTRAS, PAPER, PROTOCOLS, markdown_table
 
 INTRO = """# S2D-Dec evaluation (paper Tables 1-4, Figs. 4-5)
@@ -12,6 +14,7 @@ below is the **mean ± std of the per-vertex Euclidean error in mm** over all te
 (`training.data.synth.presets`: `coma-like` = 12 subjects x 13 CoMA-like labels, `emotions` = 50 subjects
 x 7 labels), on rig `ours` (the procedural face) and/or rig `ict` (ICT-FaceKit geometry). The machine-read
 numbers are in `docs/results/s2d.json` (`{rig: {protocol: {method: {mean_mm, std_mm, frames}}}}`).
+
 """
 
 METHODS = """## Methods (same data, same splits)
@@ -76,8 +79,8 @@ def _margin_lines(res: dict, rigs: list[str]) -> list[str]:
 def render_markdown(st: dict, rigs: list[str], figures: dict, settings) -> str:
     s = st["settings"]
     res, info = st["results"], st["info"]
-    parts = [INTRO, "## How it was run\n", "```\n" + (s.get("command") or "python -m training.s2d.evaluate")
-             + "\n```\n"]
+    command = os.environ.get("FACEMOTION_S2D_COMMAND") or s.get("command") or "python -m training.s2d.evaluate"
+    parts = [INTRO, "## How it was run\n\n", "```\n" + command + "\n```\n\n"]
     for rig, cmd in st.get("commands", {}).items():
         parts.append(f"(rig `{rig}` ran in a parallel process: `{cmd}`)\n")
     parts.append(_settings_md(s))
@@ -92,9 +95,12 @@ def render_markdown(st: dict, rigs: list[str], figures: dict, settings) -> str:
     parts.append("Paper (CoMA, expression split): S2D-Dec 0.52, PCA-220 0.76, DL-3DMM 0.86, Neural3DMM 0.75 mm.\n")
     for rig in rigs:
         protos = [p for p in PROTOCOLS if p in res[rig]]
+        nf = s["max_folds"].get(rig)
+        heads = [PROTOCOLS[p].replace("4-fold", f"{s['folds']}-fold" + (f", folds 1-{nf} run" if nf else ""))
+                 for p in protos]
         if protos:
             parts.append(f"\n**rig `{rig}`** (best per column in bold)\n\n"
-                         + markdown_table(res[rig], protos, [PROTOCOLS[p] for p in protos]) + "\n")
+                         + markdown_table(res[rig], protos, heads) + "\n")
     for rig in rigs:
         protos = [p for p in EXTRAS if p in res[rig]]
         if protos:
