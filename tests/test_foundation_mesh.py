@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import trimesh
@@ -147,3 +149,11 @@ def test_failed_frame_write_leaves_nothing(tmp_path, grid, monkeypatch):
     with pytest.raises(OutputError):
         _sequence(grid).save(tmp_path / "frames", format="obj")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_get_normal_permissions(tmp_path, grid):
+    seq = _sequence(grid)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    assert (seq.save(tmp_path / "s.npz").stat().st_mode & 0o777) == 0o666 & ~mask
+    assert (seq.save(tmp_path / "frames").stat().st_mode & 0o777) == 0o777 & ~mask

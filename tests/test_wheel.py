@@ -42,7 +42,7 @@ def test_wheel_installs_and_runs_without_torch(tmp_path):
     assert not [n for n in names if n.startswith(("training/", "export/", "tests/", "benchmarks/"))]
     assert not [n for n in names if n.endswith(".py") and ("torch" in Path(n).stem)]
     if (REPO / "models" / "manifest.json").is_file():
-        assert "facemotion_runtime/models/manifest.json" in names
+        assert "facemotion_runtime/default_models/manifest.json" in names
     assert wheel.stat().st_size < 10e6, "the wheel must stay under 10 MB"
 
     env_dir = tmp_path / "venv"

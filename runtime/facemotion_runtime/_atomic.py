@@ -15,6 +15,20 @@ from pathlib import Path
 from .errors import OutputError
 
 
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once at import: os.umask is process-wide and not thread-safe
+
+
+def _publish(tmp: Path, mode: int) -> None:
+    """mkstemp/mkdtemp create owner-only entries: give the result the usual permissions."""
+    os.chmod(tmp, mode & ~_UMASK)
+
+
 def _parent_ready(path: Path) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     try:
@@ -36,6 +50,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        _publish(tmp_path, 0o666)
         os.replace(tmp_path, path)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror}; choose a writable path") from None
@@ -52,6 +67,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
     try:
         yield tmp_dir
+        _publish(tmp_dir, 0o777)
         if path.exists():
             old = path.with_name(f".{path.name}.old")
             if old.exists():

@@ -143,7 +143,7 @@ def candidate_dirs() -> list[Path]:
     """Where models are looked for: ``$FACEMOTION_MODELS``, the wheel's bundled folder, the repo's ``models/``."""
     here = Path(__file__).resolve().parent
     dirs = [Path(os.environ[MODELS_ENV])] if os.environ.get(MODELS_ENV) else []
-    return dirs + [here / "models", here.parent.parent / "models"]
+    return dirs + [here / "default_models", here.parent.parent / "models"]
 
 
 def find_models_dir(models_dir: str | os.PathLike | None = None) -> Path:
