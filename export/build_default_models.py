@@ -106,8 +106,12 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 
 
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
-          gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False) -> dict:
-    """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report."""
+          gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
+          rig: str = RIG) -> dict:
+    """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
+
+    ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
+    """
     from training.data.synth.presets import cached_preset
     from training.s2d.checkpoint import load_checkpoint
 
@@ -115,8 +119,8 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     torch.set_num_threads(threads)
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[1/5] data: {PRESET} on rig '{RIG}' (seed {seed})", file=sys.stderr)
-    data = cached_preset(PRESET, RIG, seed=seed)
+    print(f"[1/5] data: {PRESET} on rig '{rig}' (seed {seed})", file=sys.stderr)
+    data = cached_preset(PRESET, rig, seed=seed)
     print(f"[2/5] S2D-Dec: {len(data.takes)} takes, {data.num_vertices} vertices", file=sys.stderr)
     s2d = work / "s2d" / "best.pt"
     if not (reuse and s2d.is_file()):
@@ -139,7 +143,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     seq = fm.generate(["neutral", fm.labels[1], fm.labels[3]], seed=0)
     sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
     report = {
-        "command": command, "reused_checkpoints": reuse, "preset": PRESET, "rig": RIG, "seed": seed,
+        "command": command, "reused_checkpoints": reuse, "preset": PRESET, "rig": str(rig), "seed": seed,
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
@@ -159,6 +163,8 @@ def main(argv: list[str] | None = None) -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=REPO / "models")
     ap.add_argument("--work", type=Path, default=None, help="checkpoints (default $FACEMOTION_CACHE/default-models)")
+    ap.add_argument("--rig", default=RIG,
+                    help="'ours' (the shipped default), 'ict', or an ARKit-style rig folder; not 'ours' needs --out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--s2d-epochs", type=int, default=30)
     ap.add_argument("--s2d-minutes", type=float, default=12.0, help="stop S2D training after this many minutes")
@@ -170,14 +176,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     args = ap.parse_args(argv)
     command = "python -m export.build_default_models " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}")
+    if args.rig != RIG and args.out.resolve() == (REPO / "models").resolve():
+        sys.exit("build_default_models: models/ ships only models of our procedural face; "
+                 f"give --out DIR for rig {args.rig!r}")
+    rig_tag = "" if args.rig == RIG else "-" + "".join(c if c.isalnum() else "_" for c in str(args.rig))[-40:]
+    work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}{rig_tag}")
     if args.quick:
         out = args.out if args.out != REPO / "models" else work / "models"
-        report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None)
+        report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None, rig=args.rig)
     else:
         report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
-                       args.gan_iters, args.threads, command, REPO / "docs" / "results" / "export_parity.json",
-                       args.reuse)
+                       args.gan_iters, args.threads, command,
+                       REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
+                       args.reuse, rig=args.rig)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

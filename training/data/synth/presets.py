@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from facemotion_runtime.errors import FaceMotionError
@@ -19,7 +20,7 @@ from facemotion_runtime.errors import FaceMotionError
 from ..dataset import FaceData
 from ..recipes import COMA_LABELS, COMA_RECIPES, EMOTION_LABELS, EMOTION_RECIPES, Recipe
 from ..rig import Rig
-from ..rig_files import cache_dir, load_ict_rig
+from ..rig_files import cache_dir, load_ict_rig, load_rig_folder
 from .generate import build_transitions, synthesise
 
 SYNTH_VERSION = 1
@@ -43,11 +44,13 @@ RIGS = ("ours", "ict")
 
 
 def get_rig(rig: str | Rig) -> Rig:
-    """A rig by name (``"ours"`` or ``"ict"``), or the rig itself."""
+    """A rig by name (``"ours"`` or ``"ict"``), a path to an ARKit-style rig folder, or the rig itself."""
     if isinstance(rig, Rig):
         return rig
     if rig == "ict":
         return load_ict_rig()
+    if rig != "ours" and Path(rig).is_dir():  # an ARKit-style rig folder (see rig_files.load_rig_folder)
+        return load_rig_folder(rig)
     if rig == "ours":
         try:
             from ..procedural import make_rig
