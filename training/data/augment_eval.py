@@ -72,11 +72,12 @@ def synth_landmark_data(rig, n_subjects: int, labels: list[str], seed: int = 0,
             FaceData(empty, np.arange(len(lm)), neutrals, truth, "mm", f"synth:{rig.name}:transitions"))
 
 
-def _path_error(truth: np.ndarray, cand: np.ndarray, dense: int = 300) -> float:
-    """Mean over true frames of the distance to the nearest frame of the densely re-sampled candidate."""
-    c = resample_track(cand, dense)
-    d = mean_landmark_distance(truth[:, None], c[None])  # (T, dense)
-    return float(d.min(axis=1).mean())
+def _path_error(truth: np.ndarray, cand: np.ndarray, dense: int = 120) -> np.ndarray:
+    """Per candidate (C, T, k, 3): mean over true frames (T, k, 3) of the distance to the nearest frame of
+    the candidate re-sampled to ``dense`` frames (timing-free). Returns (C,)."""
+    c = resample_track(cand, dense)  # (C, dense, k, 3)
+    d = mean_landmark_distance(truth[None, :, None], c[:, None])  # (C, T, dense)
+    return d.min(axis=2).mean(axis=1)
 
 
 def compare(aug: Transitions, truth: FaceData) -> dict:
@@ -86,7 +87,7 @@ def compare(aug: Transitions, truth: FaceData) -> dict:
     for i, key in enumerate(zip(aug.subject.tolist(), aug.start.tolist(), aug.end.tolist())):
         if aug.origin[i] == "augmented":
             where.setdefault(key, []).append(i)
-    rows: dict[str, list[float]] = {f"{m}_{e}": [] for m in ("augmented", "linear") for e in ("frame", "path", "mid")}
+    rows: dict[str, list[np.ndarray]] = {f"{m}_{e}": [] for m in ("augmented", "linear") for e in ("frame", "path", "mid")}
     rows["apex_distance"] = []
     tau = np.linspace(0.0, 1.0, FRAMES)[:, None, None]
     for take in truth.takes:
@@ -96,16 +97,16 @@ def compare(aug: Transitions, truth: FaceData) -> dict:
         if key not in where:
             continue
         gt = resample_track(take.vertices.astype(np.float64), FRAMES)
-        for i in where[key]:  # several candidates per subject/pair with cross-subject augmentation
-            cand = mm[i]
-            lin = cand[0] + tau * (cand[-1] - cand[0])  # same apex ends as the augmentation
-            for name, c in (("augmented", cand), ("linear", lin)):
-                rows[f"{name}_frame"].append(float(mean_landmark_distance(gt, c).mean()))
-                rows[f"{name}_path"].append(_path_error(gt, c))
-                rows[f"{name}_mid"].append(float(mean_landmark_distance(gt[FRAMES // 2], c[FRAMES // 2])))
-            rows["apex_distance"].append(float(mean_landmark_distance(gt[0], gt[-1])))
-    out = {k: {"mean": float(np.mean(v)), "median": float(np.median(v))} for k, v in rows.items() if v}
-    out["pairs_compared"] = len(rows["apex_distance"])  # (true transition, candidate) pairs
+        cand = mm[where[key]]  # (C, 30, k, 3): several candidates with cross-subject augmentation
+        lin = cand[:, :1] + tau * (cand[:, -1:] - cand[:, :1])  # same apex ends as the augmentation
+        for name, c in (("augmented", cand), ("linear", lin)):
+            rows[f"{name}_frame"].append(mean_landmark_distance(gt, c).mean(axis=1))
+            rows[f"{name}_path"].append(_path_error(gt, c))
+            rows[f"{name}_mid"].append(mean_landmark_distance(gt[FRAMES // 2], c[:, FRAMES // 2]))
+        rows["apex_distance"].append(np.full(len(cand), mean_landmark_distance(gt[0], gt[-1])))
+    flat = {k: np.concatenate(v) for k, v in rows.items() if v}
+    out: dict = {k: {"mean": float(np.mean(v)), "median": float(np.median(v))} for k, v in flat.items()}
+    out["pairs_compared"] = int(len(flat.get("apex_distance", [])))  # (true transition, candidate) pairs
     return out
 
 
@@ -119,7 +120,7 @@ def plot(aug: Transitions, truth: FaceData, path: Path, n: int = 3, per: int = 5
 
     mm = aug.tracks_mm()
     takes = [t for t in truth.takes if t.kind == "transition"]
-    picks = takes[:: max(1, len(takes) // n)][:n]
+    picks = [takes[(i * (len(takes) // n) + 41 * i) % len(takes)] for i in range(n)]  # varied subjects/pairs
     fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 6.6), gridspec_kw={"height_ratios": [2.2, 1]}, squeeze=False)
     for col, take in enumerate(picks):
         ax, ex = axes[0, col], axes[1, col]
