@@ -254,12 +254,17 @@ def setups(include_subdivided: bool = True, include_ict: bool = True) -> list[Se
                             ["metadata"]["labels"])
     else:
         face, labels = standin_small_face(), COMA_LABELS
+    trained = trained_pairs(shipped) if shipped is not None else None
     gen = generator_pair(labels)
     dec = decoder_pair(face)
     out = []
-    if shipped is not None:
-        out.append(Setup(face, shipped, gen, dec, "shipped models (API); torch baseline = untrained modules of "
-                                                  "the same architecture (same weights as their ONNX export)"))
+    if trained is not None:
+        out.append(Setup(face, shipped, trained[0], trained[1],
+                         "shipped models (API and onnxruntime stages); torch baseline = the training checkpoints "
+                         f"they were exported from ({trained[2]})"))
+    elif shipped is not None:
+        out.append(Setup(face, shipped, gen, dec, "shipped models (API); torch baseline and onnxruntime stages = "
+                                                  "untrained modules of the same architecture and their ONNX export"))
     else:
         out.append(Setup(face, make_bundle("standin", face, gen.onnx_path, dec.onnx_path), gen, dec,
                          "STAND-IN: no shipped models yet; untrained generator + S2DDecoder on the ICT face "
@@ -279,9 +284,43 @@ def fast_decoder_onnx(setup: Setup) -> Path | None:
     """Export the setup's torch decoder as a :class:`~benchmarks.fast_decoder.FastS2D` graph (same weights)."""
     if decoder_kind(setup.decoder.torch_module) != "S2DDecoder":
         return None
+    import hashlib
+
     from .fast_decoder import FastS2D
 
-    path = setup.decoder.onnx_path.with_name(setup.decoder.onnx_path.stem + "-fast.onnx")
+    digest = hashlib.sha256(setup.decoder.onnx_path.read_bytes()).hexdigest()[:12]
+    path = cache_dir() / f"fast-decoder-{digest}.onnx"  # never next to a shipped model
     if not path.is_file():
         export_decoder_onnx(FastS2D(setup.decoder.torch_module).eval(), setup.face, path)
     return path
+
+
+def trained_pairs(shipped: Path) -> tuple[ModelPair, ModelPair, str] | None:
+    """The torch checkpoints the shipped models were exported from (``<cache>/default-models/seed0``), if
+    they are on this machine and match the shipped ONNX files (max |torch - onnxruntime| < 1e-3 mm)."""
+    import onnxruntime as ort
+
+    work = cache_dir().parent / "default-models" / "seed0"
+    s2d_ckpt, gan_ckpt = work / "s2d" / "best.pt", work / "gan" / "final.pt"
+    if not (s2d_ckpt.is_file() and gan_ckpt.is_file()):
+        return None
+    from training.gan.train import load_generator
+    from training.s2d.checkpoint import load_decoder
+
+    dec, gen = load_decoder(s2d_ckpt).eval(), load_generator(gan_ckpt).eval()
+    x = torch.randn(4, 68, 3, generator=torch.Generator().manual_seed(0)) * 2.0
+    z = torch.randn(4, 128, generator=torch.Generator().manual_seed(1))
+    lab = torch.arange(4) % 2
+    with torch.no_grad():
+        d_t, (q_t, a_t) = dec(x).numpy(), gen(z, lab, 1 - lab)
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    d_o = ort.InferenceSession(str(shipped / "decoder.onnx"), opts).run(None, {"landmark_displacement": x.numpy()})[0]
+    q_o, a_o = ort.InferenceSession(str(shipped / "generator.onnx"), opts).run(
+        None, {"z": z.numpy(), "start": lab.numpy(), "end": (1 - lab).numpy()})
+    err = max(float(np.abs(d_t - d_o).max()), float(np.abs(q_t.numpy() - q_o).max()),
+              float(np.abs(a_t.numpy() - a_o).max()))
+    if err > 1e-3:
+        return None
+    return (ModelPair(gen, shipped / "generator.onnx"), ModelPair(dec, shipped / "decoder.onnx"),
+            f"{s2d_ckpt.parent.parent}, max |torch - onnxruntime| = {err:.1e}")

@@ -40,16 +40,19 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
             for k, v in times.items()}
 
 
-def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: int = 2) -> dict:
-    """One 30-frame transition: API (shipped path), the bare onnxruntime stages, torch eager; per thread count."""
+def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: int = 2,
+                variants: bool = True) -> dict:
+    """One 30-frame transition: API (shipped path), torch eager and (``variants``) the bare onnxruntime
+    stages and the FastS2D decoder graph; per thread count."""
     out: dict = {}
     for t in thread_counts:
         with thread_limit(t):
             fns = {"api": ApiTransition(setup.models_dir, t),
-                   "ort_stages": OrtTransition(setup.generator.onnx_path, setup.decoder.onnx_path, setup.face, t),
                    "torch_eager": TorchTransition(setup.generator.torch_module, setup.decoder.torch_module,
                                                   setup.face)}
-            if setup.fast_decoder is not None:
+            if variants:
+                fns["ort_stages"] = OrtTransition(setup.generator.onnx_path, setup.decoder.onnx_path, setup.face, t)
+            if variants and setup.fast_decoder is not None:
                 fns["ort_stages_fast_decoder"] = OrtTransition(setup.generator.onnx_path, setup.fast_decoder,
                                                                setup.face, t)
             res = interleaved_ms(fns, repeats, warmup)
@@ -98,9 +101,9 @@ def decoder_throughput(setup: Setup, thread_counts: list[int], batches: list[int
         rows = []
         for b in batches:
             x = rng.standard_normal((b, 68, 3)).astype(np.float32)
-            reps = max(3, repeats * 30 // max(b, 30))
+            reps = max(3, repeats * 8 // max(b, 8))  # fewer runs of the big batches (each is long)
             ms = interleaved_ms({k: (lambda s=s, x=x: s.run(None, {"landmark_displacement": x}))
-                                 for k, s in sessions.items()}, reps)
+                                 for k, s in sessions.items()}, reps, warmup=1)
             sec = ms["shipped_graph"]["median_ms"] / 1e3
             gflops = counted["total"] * b / sec / 1e9
             row = {"batch": b, "median_ms": ms["shipped_graph"]["median_ms"], "frames_per_s": b / sec,

@@ -102,7 +102,8 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
         for t, v in r["transition"][f["name"]].items():
             fast = v.get("ort_stages_fast_decoder", {}).get("median_ms")
             L.append(f"| {f['name']} ({f['vertices']:,}) | {t} | {_f(v['api']['median_ms'])} | "
-                     f"{_f(v['ort_stages']['median_ms'])} | {_f(fast)} | {_f(v['torch_eager']['median_ms'])} | "
+                     f"{_f(v.get('ort_stages', {}).get('median_ms'))} | {_f(fast)} | "
+                     f"{_f(v['torch_eager']['median_ms'])} | "
                      f"{_f(v['api']['frames_per_s'], 0)} | {_f(v['speedup_vs_torch'], 2)}x | "
                      f"{_f(v['api'].get('cpu_ms'))} | {_f(v['torch_eager'].get('cpu_ms'))} |")
     d = r["decoder"][main["name"]]
@@ -179,7 +180,7 @@ def _analysis(r: dict) -> list[str]:
                  f"({_f(imp.get('numpy'), 2)} s) and onnxruntime ({_f(imp.get('onnxruntime'), 2)} s) remain.")
     rbc = r.get("rss_by_chunk") or []
     if rbc:
-        L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r['rss']['memory'][-1]['frames']}+ frames in memory, "
+        L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames in memory, "
                  "goal < 200 MB): the decoder's intermediate tensors grow with the frames per decoder run "
                  "(onnxruntime keeps its arena at the peak). `generate_to` with chunk " +
                  ", ".join(f"{x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in rbc) +
