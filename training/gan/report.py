@@ -32,6 +32,22 @@ _METHOD = """\
   backward).
 """
 
+_API = """\
+## API
+
+* `training.gan.train.train(data, out, cfg=TrainConfig(), resume=False) -> Path` (final.pt);
+  CLI `python -m training.gan.train --transitions X.npz --out DIR [--iters --batch --lr --seed --resume
+  --max-minutes]`, unchanged under `torchrun --nproc_per_node K`.
+* `training.gan.train.load_generator(checkpoint) -> nn.Module` with the ONNX contract
+  `forward(z f32 (B,128), start i64 (B,), end i64 (B,)) -> (srvf f32 (B,29,68,3) unit, amplitude f32 (B,))`
+  (`exp_p` inside, `p` a buffer); exports with `torch.onnx.export(..., dynamo=False, opset_version=17)`.
+* `training.gan.generate`: `torch_callable(module)`, `noise(seed, *shape)`, `start_landmarks(neutral, label,
+  prototypes)`, `transition(gen, neutral, start, end, seed, labels, prototypes, count=None, start_config=None)`,
+  `compose(gen, neutral, sequence, seed, labels, prototypes, count=None, start_config=None)`,
+  `interpolate(gen, neutral, start, end, seed_a, seed_b, steps, labels, prototypes)`: numpy on top of any
+  generator callable (an onnxruntime session works the same). Checkpoints carry `labels` and `prototypes`.
+"""
+
 _METRICS = """\
 ## Metrics
 
@@ -94,7 +110,7 @@ def render(results: dict, command: str, quick: bool) -> str:
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
         lines.append("")
-    lines += [_METHOD, _METRICS, "## Reproduce", "",
+    lines += [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
               "--iters N --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", ""]

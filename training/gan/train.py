@@ -127,9 +127,10 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
     opt_g = torch.optim.Adam(G.parameters(), lr=cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(D.parameters(), lr=cfg.lr, betas=cfg.betas)
     rng = torch.Generator().manual_seed(cfg.seed * 1000 + rank + 1)
-    start_iter, history, wall0 = 0, [], 0.0
+    start_iter, history, wall0, previous = 0, [], 0.0, None
     if resume and (out / "last.pt").is_file():
         ck = torch.load(out / "last.pt", weights_only=False)
+        previous = ck.get("train_command")
         G.load_state_dict(ck["generator"])
         D.load_state_dict(ck["critic"])
         opt_g.load_state_dict(ck["opt_g"])
@@ -153,7 +154,8 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             "labels": data.labels, "p": prep.p.astype(np.float32), "prototypes": data.prototypes.astype(np.float32),
             "amplitude_stats": {"log_mean": prep.log_amp_mean, "log_std": prep.log_amp_std,
                                 "min": float(data.amplitude.min()), "max": float(data.amplitude.max())},
-            "neutral_scale_mm": data.neutral_scale_mm, "train_command": command or "library call",
+            "neutral_scale_mm": data.neutral_scale_mm,
+            "train_command": (f"{previous} ; then: " if previous else "") + (command or "library call"),
             "data_source": data.source, "num_train": M, "world_size": world}
 
     def save(name: str, it: int, wall: float) -> None:
@@ -170,7 +172,8 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
         os.replace(tmp, out / name)
 
     log = open(out / "train.log", "a") if rank == 0 else None
-    t0 = time.perf_counter() - wall0
+    run0 = time.perf_counter()
+    t0 = run0 - wall0  # wall time counts across resumed runs; --max-minutes is per run
     bar = tqdm(range(start_iter, cfg.iters), initial=start_iter, total=cfg.iters, disable=not progress or rank,
                desc="Motion3DGAN", unit="it")
     for it in bar:
@@ -199,7 +202,7 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             bar.set_postfix(w=f"{logs_d['wdist']:.3f}", rec=f"{logs_g['rec']:.3f}")
         if (it + 1) % cfg.ckpt_every == 0:
             save("last.pt", it + 1, time.perf_counter() - t0)
-        if cfg.max_minutes is not None and _stop(time.perf_counter() - t0 > 60 * cfg.max_minutes, world):
+        if cfg.max_minutes is not None and _stop(time.perf_counter() - run0 > 60 * cfg.max_minutes, world):
             break
     done = it + 1 if cfg.iters > start_iter else start_iter
     wall = time.perf_counter() - t0
