@@ -178,6 +178,11 @@ def _analysis(r: dict) -> list[str]:
                  "it imports scipy) for reading `face.ply`. Reading the bundled face with a few lines of numpy "
                  "(it is our own binary PLY) and importing trimesh only for user meshes removes it; numpy "
                  f"({_f(imp.get('numpy'), 2)} s) and onnxruntime ({_f(imp.get('onnxruntime'), 2)} s) remain.")
+        cn = r.get("cold_start_numpy_face")
+        if cn:
+            L.append(f"  Measured in this run with the face read by numpy (`benchmarks/ply_fast.py` patched in): "
+                     f"cold start {_f(cn['median']['cold_start_s'], 2)} s (load {_f(cn['median']['load_s'], 2)} s, "
+                     f"first generate {_f(cn['median']['first_generate_s'], 2)} s).")
     rbc = r.get("rss_by_chunk") or []
     if rbc:
         L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames in memory, "
