@@ -1,7 +1,7 @@
 """Train the default models on our procedural face and export them into ``models/``.
 
-    python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 12]
-        [--s2d-frame-step 4] [--gan-iters 600] [--threads 1] [--reuse] [--quick]
+    python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 15]
+        [--s2d-frame-step 4] [--gan-iters 2000] [--threads 1] [--reuse] [--quick]
 
 The one documented way to produce what ships (only our own procedural face feeds it):
 
@@ -167,9 +167,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="'ours' (the shipped default), 'ict', or an ARKit-style rig folder; not 'ours' needs --out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--s2d-epochs", type=int, default=30)
-    ap.add_argument("--s2d-minutes", type=float, default=12.0, help="stop S2D training after this many minutes")
+    ap.add_argument("--s2d-minutes", type=float, default=15.0, help="stop S2D training after this many minutes")
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
-    ap.add_argument("--gan-iters", type=int, default=600)
+    ap.add_argument("--gan-iters", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--reuse", action="store_true",
                     help="re-export the checkpoints already in --work instead of training again")

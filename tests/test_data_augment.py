@@ -228,3 +228,17 @@ def test_against_synthesised_truth_on_ict(ict_dir):
                            & (aug.end == labels.index(take.end_label)))[0]
         ends = np.linalg.norm(mm[i, [0, -1]] - take.vertices[[0, -1]], axis=-1).mean()
         assert ends < 0.3  # mm: synthesiser noise (0.05 mm per vertex) and the take's first-frame noise
+
+
+def test_command_line_writes_the_training_set(tmp_path, data):
+    from training.data.augment import main
+
+    data = data[0]
+    src = data.save(tmp_path / "data.npz")
+    out = tmp_path / "trans.npz"
+    assert main(["--data", str(src), "--out", str(out), "--keep", "0.5"]) == 0
+    back = Transitions.load(out)
+    direct = augment(data, ["neutral"] + [x for x in data.labels if x != "neutral"], 0.5, 0, progress=False)
+    assert len(back) == len(direct) and back.labels == direct.labels
+    np.testing.assert_allclose(np.sort(back.amplitude), np.sort(direct.amplitude), rtol=1e-6)
+    assert main(["--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2

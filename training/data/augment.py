@@ -237,3 +237,38 @@ def format_counts(trans: Transitions) -> str:
              f"{int(np.sum(trans.origin == 'augmented'))} augmented)"]
     lines += [f"  {a:>14s} -> {b:<14s} {n}" for (a, b), n in trans.counts().items()]
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.data.augment --data FACEDATA.npz --out TRANSITIONS.npz [--labels a,b,...]``."""
+    import argparse
+    import sys
+
+    from facemotion_runtime.errors import FaceMotionError
+
+    ap = argparse.ArgumentParser(prog="python -m training.data.augment",
+                                 description="Motion3DGAN training transitions from a FaceData .npz")
+    ap.add_argument("--data", required=True, help="FaceData .npz (training.data.build, read_coma, read_vocaset)")
+    ap.add_argument("--out", required=True, help="output Transitions .npz")
+    ap.add_argument("--labels", default=None, help="comma-separated label set, neutral first (default: the data's)")
+    ap.add_argument("--keep", type=float, default=0.5, help="fraction of augmented transitions kept per pair")
+    ap.add_argument("--cross-subject", action="store_true", help="also play each subject's motions on the others")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    try:
+        try:
+            data = FaceData.load(args.data)
+        except OSError as exc:
+            raise FaceMotionError(f"cannot read {args.data} ({exc.strerror or exc}); give a FaceData .npz") from None
+        labels = args.labels.split(",") if args.labels else ["neutral"] + [x for x in data.labels if x != "neutral"]
+        trans = augment(data, labels, args.keep, args.seed, cross_subject=args.cross_subject)
+        print(format_counts(trans))
+        print("wrote", trans.save(args.out))
+    except FaceMotionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
