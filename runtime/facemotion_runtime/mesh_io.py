@@ -1,4 +1,4 @@
-"""Mesh reading, writing and topology checks, through trimesh.
+"""Mesh reading, writing and topology checks, through trimesh (our own binary PLY through numpy).
 
 Meshes are read with ``process=False`` and ``maintain_order=True``: vertices keep their file order and
 are never merged, so vertex ``i`` of the file is vertex ``i`` of every frame and of every model.
@@ -17,6 +17,7 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .errors import MeshError, TopologyError
+from .ply_fast import read_binary_ply
 
 MESH_SUFFIXES = (".obj", ".ply")
 
@@ -52,14 +53,21 @@ def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
 
 
 def read_mesh(path: str | os.PathLike) -> Mesh:
-    """Read an OBJ or PLY file without reordering or merging vertices; faces are triangulated."""
-    import trimesh
+    """Read an OBJ or PLY file without reordering or merging vertices; faces are triangulated.
 
+    A binary triangle PLY as :func:`write_mesh` writes it (the bundled face) is read with numpy
+    (:mod:`~facemotion_runtime.ply_fast`); everything else goes through trimesh, imported only then.
+    """
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"mesh file {path} does not exist; give the path of an .obj or .ply file")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path} is not an .obj or .ply file; convert the mesh to OBJ or PLY")
+    fast = read_binary_ply(path) if path.suffix.lower() == ".ply" else None
+    if fast is not None:
+        return _checked(path, *fast)
+    import trimesh
+
     try:
         loaded = trimesh.load(path, process=False, maintain_order=True, skip_materials=True)
         if isinstance(loaded, trimesh.Scene):
@@ -70,6 +78,11 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
                         "check that the file is a complete OBJ/PLY") from None
     vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64)
+    return _checked(path, vertices, faces)
+
+
+def _checked(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
+    """The read arrays as a :class:`Mesh`, after the checks every reader shares."""
     if len(vertices) == 0:
         raise MeshError(f"{path} holds no vertices: it could not be read as a mesh; check that it is a complete OBJ/PLY")
     check_vertices(vertices, str(path))
