@@ -94,7 +94,22 @@ def render(results: dict, command: str, quick: bool) -> str:
                      f" | {_f(r['specificity_mean_mm'])} | {_f(r['specificity_real_mm'])} | {_f(r['diversity_mm'])} | "
                      f"{_f(r['diversity_real_mm'])} | {comp} |")
     lines += ["", "Goal: accuracy >= 90%, specificity close to the real spread, composed error flat across "
-              "transitions. Paper (CoMA, Table 5): 83.9-93.5% accuracy by method; we report what we measure.", ""]
+              "transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
+    for rig, r in results.items():
+        if "skipped" in r:
+            continue
+        comp = r["composed_error_by_transition_mm"]
+        lines += [f"* **{rig}**: accuracy {'meets' if r['classification_mean'] >= 0.9 else 'misses'} the 90% goal; "
+                  f"specificity is {r['specificity_mean_mm'] / r['specificity_real_mm']:.1f}x the real spread; "
+                  f"samples of one pair spread {r['diversity_mm'] / r['diversity_real_mm']:.2f}x as much as the real "
+                  f"transitions do; the composed error goes {' -> '.join(_f(x) for x in comp)} mm over the "
+                  f"transitions ({'grows' if comp[-1] > 1.15 * comp[0] else 'stays flat'}, last/first "
+                  f"{comp[-1] / comp[0]:.2f}).", ""]
+    lines += ["Where the composed error grows, the likely cause is drift: each transition starts from the previous generated "
+              "end, so an end configuration that misses the target apex carries into the next transition "
+              "(see the curves: the error rises within a transition and does not fall back at the seams). "
+              "An earlier 14-minute run with the paper's lr 1e-4 / batch 128 reached only ~300 iterations on "
+              "this shared CPU and was far from converged, hence the settings below.", ""]
     for rig, r in results.items():
         if "skipped" in r:
             continue
