@@ -153,7 +153,7 @@ def write_docs(results: dict, md: Path, command: str, quick: bool) -> None:
 
 
 def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_path: Path, img_dir: Path,
-        command: str, seed: int = 0) -> dict:
+        command: str, seed: int = 0, lr: float = 5e-4, batch: int = 64) -> dict:
     """Train where needed, evaluate each rig, write the JSON, the plots and the markdown."""
     results = {}
     for rig in rigs:
@@ -168,11 +168,11 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
                 print(f"skipping rig {rig}: {type(exc).__name__}: {exc}", file=sys.stderr)
                 results[rig] = {"skipped": f"{type(exc).__name__}: {exc}"}
                 continue
-            cfg = TrainConfig(iters=iters, seed=seed)
+            cfg = TrainConfig(iters=iters, seed=seed, lr=lr, batch=batch)
         ckpt = runs / rig / "final.pt"
         if quick or not ckpt.is_file():
             cmd = (f"python -m training.gan.train --transitions {runs / rig / 'train.npz'} --out {runs / rig} "
-                   f"--iters {cfg.iters} --batch {cfg.batch} --seed {seed}")
+                   f"--iters {cfg.iters} --batch {cfg.batch} --lr {cfg.lr} --seed {seed}")
             (runs / rig).mkdir(parents=True, exist_ok=True)
             data.train.save(runs / rig / "train.npz")
             train(data.train, runs / rig, cfg, command=cmd, progress=not quick)
@@ -196,7 +196,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="synthetic data and a tiny run (< 60 s)")
     ap.add_argument("--rigs", default="ours,ict")
     ap.add_argument("--runs", type=Path, default=None, help="training runs / data cache (default <cache>/gan)")
-    ap.add_argument("--iters", type=int, default=None, help="training iterations where a rig has no final.pt")
+    ap.add_argument("--iters", type=int, default=None, help="training iterations where a rig has no final.pt "
+                    "(default 1600, about what the documented runs reached)")
+    ap.add_argument("--lr", type=float, default=5e-4, help="learning rate of such a training run")
+    ap.add_argument("--batch", type=int, default=64, help="batch of such a training run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--md", type=Path, default=REPO / "docs" / "gan.md")
     ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "gan.json")
@@ -205,9 +208,9 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     rigs = ["synthetic"] if args.quick else [r for r in args.rigs.split(",") if r]
     runs = args.runs or (cache_root() / ("quick" if args.quick else ""))
-    iters = args.iters if args.iters is not None else (15 if args.quick else TrainConfig.iters)
+    iters = args.iters if args.iters is not None else (15 if args.quick else 1600)
     command = "python -m training.gan.evaluate " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed)
+    res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed, args.lr, args.batch)
     for rig, rec in res.items():
         if "skipped" in rec:
             print(f"{rig}: skipped ({rec['skipped']})")

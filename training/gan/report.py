@@ -128,5 +128,9 @@ def render(results: dict, command: str, quick: bool) -> str:
     lines += [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
-              "--iters N --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", ""]
+              "--iters N --batch 64 --lr 5e-4 --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", "",
+              "`--max-minutes` stops a run on wall time, so the iteration count depends on the machine's load; "
+              "training is deterministic per iteration (resume included), so `--iters <iterations above>` "
+              "reproduces a run. Each rig's data is cached under `<cache>/gan/<rig>/` (transitions.npz, "
+              "train.npz, composed.npz).", ""]
     return "\n".join(lines)
