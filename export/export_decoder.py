@@ -3,7 +3,11 @@
 Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``displacement`` float32
 (B, N, 3) mm; spiral neighbourhoods and up-sampling are Gathers on constant index tensors.
 
-    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply]
+A checkpoint is exported as :class:`export.fast_graph.FastS2D` (the same function as the trained
+``S2DDecoder``, reordered for onnxruntime: ~1.5x faster, see docs/performance.md) and checked against the
+torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--plain-graph`` exports the module as is.
+
+    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--plain-graph]
 """
 
 from __future__ import annotations
@@ -16,11 +20,14 @@ import numpy as np
 import torch
 from facemotion_runtime.mesh_io import faces_hash, write_mesh
 
+from .fast_graph import FastS2D
 from .metadata import decoder_metadata
-from .onnx_export import export_onnx
+from .onnx_export import export_onnx, max_abs_errors
 
 INPUTS = ("landmark_displacement",)
 OUTPUTS = ("displacement",)
+PARITY_MM = 1e-4
+FAST_OPTIONS: dict = {}  # FastS2D's defaults are the measured best (docs/performance.md)
 
 
 def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
@@ -38,9 +45,21 @@ def write_face(path: str | os.PathLike, neutral: np.ndarray, faces: np.ndarray) 
     return write_mesh(path, np.asarray(neutral, dtype=np.float64), np.asarray(faces, dtype=np.int64))
 
 
+def check_parity(reference: torch.nn.Module, path: str | os.PathLike, num_landmarks: int,
+                 scale: float = 3.0, batch: int = 5, seed: int = 0) -> float:
+    """Max |reference - onnxruntime| (mm) on random landmark displacements; ValueError above :data:`PARITY_MM`."""
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(batch, num_landmarks, 3, generator=gen) * scale
+    err = max_abs_errors(reference, path, {"landmark_displacement": x})["displacement"]
+    if not err <= PARITY_MM:
+        raise ValueError(f"{path}: exported decoder differs from torch by {err:.3g} mm (> {PARITY_MM} mm)")
+    return err
+
+
 def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike,
-                              face: str | os.PathLike | None = None) -> Path:
-    """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``)."""
+                              face: str | os.PathLike | None = None, fast: bool = True) -> Path:
+    """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``), as the FastS2D graph
+    unless ``fast`` is False; the file is checked against the torch decoder either way."""
     from training.s2d.checkpoint import decoder_from_checkpoint, load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
@@ -50,10 +69,13 @@ def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.Path
     topo = str(ckpt.get("topology_hash") or faces_hash(faces, n))
     if topo != faces_hash(faces, n):
         raise ValueError(f"checkpoint topology_hash {topo} does not match its faces ({faces_hash(faces, n)})")
-    out = export_decoder(module, path, num_vertices=n, topology_hash=topo,
-                         landmarks=np.asarray(ckpt["landmarks"], dtype=np.int64),
+    landmarks = np.asarray(ckpt["landmarks"], dtype=np.int64)
+    graph = FastS2D(module, **FAST_OPTIONS).eval() if fast else module
+    out = export_decoder(graph, path, num_vertices=n, topology_hash=topo,
+                         landmarks=landmarks,
                          training_data=str(ckpt.get("data_source", "")),
                          training_command=str(ckpt.get("train_command", "")))
+    check_parity(module, out, len(landmarks))
     if face is not None:
         write_face(face, np.asarray(ckpt["neutral"], dtype=np.float64), faces)
     return out
@@ -64,8 +86,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--face", type=Path, default=None, help="also write the template neutral here (.ply)")
+    ap.add_argument("--plain-graph", action="store_true", help="export S2DDecoder as is, not as FastS2D")
     args = ap.parse_args(argv)
-    print(export_decoder_checkpoint(args.checkpoint, args.out, args.face))
+    print(export_decoder_checkpoint(args.checkpoint, args.out, args.face, fast=not args.plain_graph))
 
 
 if __name__ == "__main__":
