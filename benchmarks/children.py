@@ -36,25 +36,23 @@ def _maxrss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def cold(models: str, threads: int, numpy_face: bool = False) -> dict:
+def cold(models: str, threads: int) -> dict:
     t0 = time.perf_counter()
     import facemotion_runtime  # noqa: F401
 
-    if numpy_face:  # the experiment: the bundled face read without trimesh (benchmarks.ply_fast)
-        import facemotion_runtime.models as fm_models
-
-        from .ply_fast import read_binary_ply
-
-        fm_models.read_mesh = read_binary_ply
     t1 = time.perf_counter()
     from facemotion_runtime import FaceMotion
 
     fm = FaceMotion.load(models, threads=threads)
     t2 = time.perf_counter()
-    seq = fm.generate(fm.labels[:2], seed=0, frames=30)
+    # the sessions are lazy: create them here to split the first generate into session creation + run
+    _ = fm.bundle.generator.session, fm.bundle.decoder.session
     t3 = time.perf_counter()
-    return {"import_s": t1 - t0, "load_s": t2 - t1, "first_generate_s": t3 - t2, "cold_start_s": t3 - t0,
-            "frames": seq.num_frames, "maxrss_mb": _maxrss_mb()}
+    seq = fm.generate(fm.labels[:2], seed=0, frames=30)
+    t4 = time.perf_counter()
+    return {"import_s": t1 - t0, "load_s": t2 - t1, "sessions_s": t3 - t2, "first_run_s": t4 - t3,
+            "first_generate_s": t4 - t2, "cold_start_s": t4 - t0, "frames": seq.num_frames,
+            "maxrss_mb": _maxrss_mb()}
 
 
 def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = None) -> dict:
@@ -87,9 +85,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
     ap.add_argument("--chunk", type=int, default=None, help="stream: frames per decode/write chunk")
-    ap.add_argument("--numpy-face", action="store_true", help="cold: read face.ply with numpy, not trimesh")
     a = ap.parse_args(argv)
-    out = cold(a.models, a.threads, a.numpy_face) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
+    out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))
 
 

@@ -174,13 +174,10 @@ def import_times() -> dict:
     return json.loads(res.stdout)
 
 
-def cold_start(models_dir: Path, runs: int, t: int = 1, numpy_face: bool = False) -> dict:
-    """Fresh processes: import + load + first generate (median over ``runs``; the first run listed apart).
-
-    ``numpy_face``: the same with the bundled face read by :mod:`benchmarks.ply_fast` instead of trimesh."""
-    extra = ["--numpy-face"] if numpy_face else []
-    rows = [_child(["cold", "--models", str(models_dir), "--threads", str(t), *extra]) for _ in range(runs)]
-    keys = ("import_s", "load_s", "first_generate_s", "cold_start_s", "process_wall_s")
+def cold_start(models_dir: Path, runs: int, t: int = 1) -> dict:
+    """Fresh processes: import + load + first generate (median over ``runs``; the first run listed apart)."""
+    rows = [_child(["cold", "--models", str(models_dir), "--threads", str(t)]) for _ in range(runs)]
+    keys = ("import_s", "load_s", "sessions_s", "first_run_s", "first_generate_s", "cold_start_s", "process_wall_s")
     return {"runs": rows, "first": rows[0], "median": {k: float(np.median([r[k] for r in rows])) for k in keys}}
 
 

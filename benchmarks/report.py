@@ -172,17 +172,16 @@ def _analysis(r: dict) -> list[str]:
     L = ["## Where the time and memory go, and what to change", ""]
     imp = r.get("import_s", {})
     c = r["cold_start"]["median"]
-    if imp.get("trimesh"):
-        L.append(f"- **Cold start** ({_f(c['cold_start_s'], 2)} s, goal < 0.5 s): `FaceMotion.load()` takes "
-                 f"{_f(c['load_s'], 2)} s, most of it `import trimesh` ({_f(imp['trimesh'], 2)} s in a fresh process; "
-                 "it imports scipy) for reading `face.ply`. Reading the bundled face with a few lines of numpy "
-                 "(it is our own binary PLY) and importing trimesh only for user meshes removes it; numpy "
-                 f"({_f(imp.get('numpy'), 2)} s) and onnxruntime ({_f(imp.get('onnxruntime'), 2)} s) remain.")
-        cn = r.get("cold_start_numpy_face")
-        if cn:
-            L.append(f"  Measured in this run with the face read by numpy (`benchmarks/ply_fast.py` patched in): "
-                     f"cold start {_f(cn['median']['cold_start_s'], 2)} s (load {_f(cn['median']['load_s'], 2)} s, "
-                     f"first generate {_f(cn['median']['first_generate_s'], 2)} s).")
+    parts = {"import facemotion_runtime": c["import_s"], "FaceMotion.load()": c["load_s"]}
+    if "sessions_s" in c:
+        parts |= {"onnxruntime session creation": c["sessions_s"], "first 30-frame run": c["first_run_s"]}
+    else:
+        parts["first generate (sessions + run)"] = c["first_generate_s"]
+    top = max(parts, key=parts.get)
+    L.append(f"- **Cold start** ({_f(c['cold_start_s'], 2)} s, goal < 0.5 s): " +
+             ", ".join(f"{k} {_f(v, 3)} s" for k, v in parts.items()) + f"; the largest part is {top}. "
+             "Import times of the dependencies alone: " +
+             ", ".join(f"{k} {_f(v, 2)} s" for k, v in imp.items()) + " (trimesh is only needed for user meshes).")
     rbc = r.get("rss_by_chunk") or []
     if rbc:
         L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames in memory, "

@@ -95,7 +95,6 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     _stage("cold start", t_start)
     res["cold_start"] = measure.cold_start(main.models_dir, 1 if quick else 7)
     res["cold_start_s"] = res["cold_start"]["median"]["cold_start_s"]
-    res["cold_start_numpy_face"] = measure.cold_start(main.models_dir, 1 if quick else 7, numpy_face=True)
     frames = [30, 59] if quick else [30, 150, 600, 1200]
     _stage("peak RSS", t_start)
     res["rss"] = measure.peak_rss(main.models_dir, frames, with_load=not quick)
