@@ -84,3 +84,21 @@ def test_import_and_load_stay_light(tmp_path_factory):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     after_import, after_load, n = json.loads(out.stdout.strip().splitlines()[-1])
     assert after_import == [] and after_load == [] and n > 0
+
+
+def test_decode_chunk_changes_runs_not_results(tmp_path_factory):
+    from facemotion_runtime import FaceMotion
+    from facemotion_runtime.api import DECODE_CHUNK
+
+    fm = FaceMotion.load(cached_models(tmp_path_factory), threads=1)
+    assert fm.decode_chunk == DECODE_CHUNK <= 8
+    calls = []
+    run = fm.bundle.decoder.run
+    fm.bundle.decoder.run = lambda out, feeds: calls.append(len(feeds["landmark_displacement"])) or run(out, feeds)
+    small = fm.generate(["neutral", "high_smile", "neutral"], seed=3)  # 59 frames
+    assert max(calls) == DECODE_CHUNK and sum(calls) == 59
+    calls.clear()
+    fm.decode_chunk = 64
+    big = fm.generate(["neutral", "high_smile", "neutral"], seed=3)
+    assert calls == [59]
+    assert np.abs(small.vertices - big.vertices).max() < 1e-4

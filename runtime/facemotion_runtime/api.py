@@ -10,7 +10,8 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    displacement (generator metadata ``prototypes``)), reference = the neutral
    landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
-   batches of ``chunk`` frames, added to the neutral mesh (:func:`~.motion.displace`).
+   runs of :data:`DECODE_CHUNK` frames (small runs stay in cache and bound onnxruntime's arena; the
+   output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
 
 Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
 in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve several threads.
@@ -36,7 +37,8 @@ from .sequence import Sequence
 from .srvf import from_unit, resample_srvf, to_unit
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-DEFAULT_CHUNK = 64
+DEFAULT_CHUNK = 64  # frames per yielded/written chunk
+DECODE_CHUNK = 4  # frames per decoder run (measured fastest with the smallest arena; docs/performance.md)
 
 
 def unit_scale(units: str) -> float:
@@ -68,8 +70,9 @@ def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
-    def __init__(self, bundle: ModelBundle):
+    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK):
         self.bundle = bundle
+        self.decode_chunk = max(1, int(decode_chunk))
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
@@ -156,7 +159,7 @@ class FaceMotion:
             start = track[-1]
         return np.concatenate(parts), frame_labels
 
-    def decode(self, landmark_displacement: np.ndarray, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+    def decode(self, landmark_displacement: np.ndarray, chunk: int = DECODE_CHUNK) -> np.ndarray:
         """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
         d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
         d = d.reshape(-1, *d.shape[-2:]).astype(np.float32)
@@ -168,7 +171,7 @@ class FaceMotion:
                 chunk: int) -> Iterator[Sequence]:
         lm = neutral.vertices[self.landmark_indices]
         for i in range(0, len(track), chunk):
-            d = self.decode(track[i:i + chunk] - lm, chunk)
+            d = self.decode(track[i:i + chunk] - lm, self.decode_chunk)
             yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
                            labels[i:i + chunk], fps)
 
