@@ -5,7 +5,9 @@ exported plain and as FastS2D -- and times ``FaceMotion.generate([a, b])`` (one 
 thread) for (graph, decode chunk) pairs interleaved per repeat, plus the generator's own share. With
 ``--rss`` it also reports peak RSS (VmHWM) of fresh processes generating ``--rss-frames`` frames.
 
-    python -m export.runtime_bench CHECKPOINT.pt [--models models] [--repeats 15] [--rss]
+    python -m export.runtime_bench CHECKPOINT.pt [--models models] [--repeats 15] [--rss] [--other CKPT2]
+
+``--other`` adds a second checkpoint (e.g. a smaller decoder on the same face) as FastS2D, named "other".
 """
 
 from __future__ import annotations
@@ -28,14 +30,20 @@ PAIRS = (("plain", 64), ("plain", 4), ("fast", 64), ("fast", 8), ("fast", 4), ("
 LABELS = ["neutral", "high_smile"]
 
 
-def build_dirs(checkpoint: Path, models: Path, work: Path) -> dict[str, Path]:
-    """``{"plain": dir, "fast": dir}``: the shipped generator + the checkpoint's decoder and face."""
+def pairs(dirs: dict[str, Path]) -> tuple[tuple[str, int], ...]:
+    """The (graph, decode chunk) pairs timed for these folders."""
+    return PAIRS + ((("other", 8), ("other", 4), ("other", 2)) if "other" in dirs else ())
+
+
+def build_dirs(checkpoint: Path, models: Path, work: Path, other: Path | None = None) -> dict[str, Path]:
+    """``{"plain": dir, "fast": dir[, "other": dir]}``: the shipped generator + each decoder and its face."""
     dirs = {}
-    for name in ("plain", "fast"):
+    todo = [("plain", checkpoint, False), ("fast", checkpoint, True)] + ([("other", other, True)] if other else [])
+    for name, ckpt, fast in todo:
         d = work / name
         d.mkdir(parents=True, exist_ok=True)
         shutil.copy(models / "generator.onnx", d / "generator.onnx")
-        export_decoder_checkpoint(checkpoint, d / "decoder.onnx", face=d / "face.ply", fast=name == "fast")
+        export_decoder_checkpoint(ckpt, d / "decoder.onnx", face=d / "face.ply", fast=fast)
         write_manifest(d)
         dirs[name] = d
     return dirs
@@ -59,7 +67,7 @@ def time_api(dirs: dict[str, Path], repeats: int) -> dict:
     gen = fms["fast"].bundle.generator
     feeds = {"z": np.zeros((1, 128), np.float32), "start": np.zeros(1, np.int64), "end": np.ones(1, np.int64)}
     for r in range(repeats):
-        for graph, chunk in PAIRS:
+        for graph, chunk in pairs(dirs):
             fm = fms[graph]
             fm.decode_chunk = chunk
             _timed(times.setdefault(f"{graph} chunk {chunk}", []), fm.generate, LABELS, seed=r)
@@ -82,7 +90,7 @@ def peak_rss(dirs: dict[str, Path], frames: int, work: Path) -> dict:
     """VmHWM MB of a fresh process per (graph, decode chunk) generating ``frames`` frames to a .glb."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     out = {}
-    for graph, chunk in PAIRS:
+    for graph, chunk in pairs(dirs):
         glb = work / f"{graph}{chunk}.glb"
         res = subprocess.run([sys.executable, "-c", RSS_CODE, str(dirs[graph]), str(chunk), str(frames), str(glb)],
                              capture_output=True, text=True, env=env, check=True)
@@ -96,10 +104,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--models", type=Path, default=Path(__file__).resolve().parents[1] / "models")
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--rss", action="store_true")
+    ap.add_argument("--other", type=Path, default=None, help="a second S2D checkpoint, timed as FastS2D")
     ap.add_argument("--rss-frames", type=int, default=610)
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="fm_runtime_bench_"))
-    dirs = build_dirs(args.checkpoint, args.models, work)
+    dirs = build_dirs(args.checkpoint, args.models, work, args.other)
     res = {"api_transition_ms_wall_cpu": time_api(dirs, args.repeats)}
     if args.rss:
         res[f"peak_rss_mb_generate_to_glb_{args.rss_frames}_frames"] = peak_rss(dirs, args.rss_frames, work)
