@@ -249,6 +249,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-folds", default="", help="e.g. 'ict=2': run only the first folds of a rig's k-folds")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods")
     p.add_argument("--toy", action="store_true", help="use the built-in toy data instead of the synthesiser")
+    p.add_argument("--s2d-minutes", type=float, default=None, help="CPU budget of each S2D-Dec training")
+    p.add_argument("--n3dmm-minutes", type=float, default=None, help="budget of each Neural3DMM training")
+    p.add_argument("--epochs", type=int, default=None, help="epoch cap of S2D-Dec and Neural3DMM trainings")
+    p.add_argument("--frame-steps", default=None, help="coma-like,emotions frame sub-sampling, e.g. 10,20")
     p.add_argument("--extras-rig", default=None, help="rig of the cross / transfer / ablation tests (default: first)")
     p.add_argument("--jobs", type=int, default=1,
                    help="run the rigs in this many parallel processes (one thread each), then merge")
@@ -268,6 +272,14 @@ def main(argv: list[str] | None = None) -> int:
         s.methods = tuple(a.methods.split(","))
     if a.extras_rig:
         s.extras_rig = a.extras_rig
+    if a.s2d_minutes is not None:
+        s.s2d_config["max_minutes"] = a.s2d_minutes
+    if a.n3dmm_minutes is not None:
+        s.n3dmm_config["max_minutes"] = a.n3dmm_minutes
+    if a.epochs is not None:
+        s.s2d_config["epochs"] = s.n3dmm_config["epochs"] = a.epochs
+    if a.frame_steps:
+        s.coma_step, s.emo_step = (int(x) for x in a.frame_steps.split(","))
     s.command = "python -m training.s2d.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.notes:
         s.notes = Path(a.notes).read_text().strip()
