@@ -22,6 +22,11 @@ computes its output up to float32 reassociation (<= 1e-4 mm against torch):
 Measured (bundled 5,094-vertex decoder, onnxruntime 1 thread, CPU ms per 30 frames, medians of 11 on a
 loaded 2-core machine; /tmp bench in the commit message): plain graph 80.2 (4 frames per run: 86.7),
 this default 49.5 at 4 frames per run (51.7 at 2, 52.4 at 8, 68.7 at 30); ``fuse_up`` 51.5 at 4, 53.5 at 30.
+Rerun (``python -m export.fast_graph_bench CKPT --repeats 9``, lighter load): plain 76.7, default 42.4 at 4
+frames per run (1.8x); batch-major 47.8; ``one_matmul`` 56.5; ``fuse_up`` 45.0 (51.7 at 30, default 62.3).
+* ``one_matmul=True`` (off by default) computes a linear-first conv's ``Y`` as one ``(V*B, C_in) x (C_in,
+  S*C_out)`` MatMul + a Transpose instead of ``S`` broadcast MatMuls: measured slower (56.5 vs 42.4 CPU ms
+  at 4 frames per run).
 * float32 everywhere, int64 indices, no scatter, no control flow, dynamic batch: a drop-in for
   :func:`export.export_decoder.export_decoder`.
 """
@@ -36,11 +41,11 @@ class FastS2D(nn.Module):
     """``S2DDecoder``'s function, ``(B, 68, 3)`` mm -> ``(B, N, 3)`` mm, as a faster graph."""
 
     def __init__(self, s2d: nn.Module, *, vertex_major: bool = True, linear_first: str = "auto",
-                 sum_mode: str = "gathers", fuse_up: bool = False):
+                 sum_mode: str = "gathers", fuse_up: bool = False, one_matmul: bool = False):
         super().__init__()
         if linear_first not in ("auto", "all", "last", "none") or sum_mode not in ("auto", "gathers", "matmul"):
             raise ValueError(f"unknown option linear_first={linear_first!r} / sum_mode={sum_mode!r}")
-        self.s2d, self.vertex_major = s2d, vertex_major
+        self.s2d, self.vertex_major, self.one_matmul = s2d, vertex_major, one_matmul or not vertex_major
         self.fused = [False] + [fuse_up and vertex_major and c.out_channels < c.in_channels for c in s2d.convs[1:]]
         for k, up in enumerate(s2d.ups):
             idx, w = up.up_idx.reshape(up.num_vertices, 3), up.up_w.reshape(up.num_vertices, 3)
@@ -66,7 +71,7 @@ class FastS2D(nn.Module):
                 self.register_buffer(f"fw{k}", uw.reshape(v, 1, s * 3).contiguous())
                 self.modes[k] = "fused"
                 continue
-            rows = (torch.arange(s) * v + sp) if vertex_major else (sp * s + torch.arange(s))  # (V, S)
+            rows = (sp * s + torch.arange(s)) if self.one_matmul else (torch.arange(s) * v + sp)  # (V, S)
             if mode == "gathers":  # row of Y for spiral position j
                 for j in range(s):
                     self.register_buffer(f"si{k}_{j}", rows[:, j].contiguous())
@@ -98,7 +103,11 @@ class FastS2D(nn.Module):
             z = torch.matmul(x.reshape(1, -1, cin), w3).reshape(-1, x.shape[1] * cout)  # (S*Vc, B*cout)
             g = z.index_select(0, getattr(self, f"fi{k}")).reshape(v, 3 * s, -1)
             return torch.matmul(getattr(self, f"fw{k}"), g).reshape(v, x.shape[1], cout) + lin.bias
-        if self.vertex_major:  # Y_j = x W_j as one broadcast MatMul: (S, V*B, cout) -> rows (S*V, B, cout)
+        if self.vertex_major and self.one_matmul:  # (V, B, S*cout) -> Transpose -> rows (V*S, B, cout)
+            w = lin.weight.reshape(cout, s, cin).permute(2, 1, 0).reshape(cin, s * cout)
+            b = x.shape[1]
+            y = torch.matmul(x, w).reshape(v, b, s, cout).transpose(1, 2).reshape(v * s, b, cout)
+        elif self.vertex_major:  # Y_j = x W_j as one broadcast MatMul: (S, V*B, cout) -> rows (S*V, B, cout)
             w3 = lin.weight.reshape(cout, s, cin).permute(1, 2, 0)  # (S, cin, cout)
             y = torch.matmul(x.reshape(1, -1, cin), w3).reshape(s * v, -1, cout)
         else:  # (B, V, S*cout) -> rows (B, V*S, cout)
