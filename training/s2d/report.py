@@ -115,7 +115,7 @@ def _fingerprint(settings: dict) -> str:
     import hashlib
     import json
 
-    keep = {k: v for k, v in settings.items() if k not in ("rigs", "command", "max_folds", "extras_rig")}
+    keep = {k: v for k, v in settings.items() if k not in ("rigs", "command", "max_folds", "extras_rig", "notes")}
     return hashlib.sha256(json.dumps(keep, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -154,7 +154,7 @@ def merged_state(state: dict, rigs: tuple[str, ...] = ("ours", "ict")) -> dict:
             continue
         with open(path, "rb") as f:
             part = pickle.load(f)
-        if part.get("fingerprint") != fp:
+        if _fingerprint(part["settings"]) != fp:
             continue
         for k in ("results", "stats", "info", "mesh"):
             out[k][rig] = part[k][rig]
