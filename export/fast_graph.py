@@ -27,6 +27,8 @@ frames per run (1.8x); batch-major 47.8; ``one_matmul`` 56.5; ``fuse_up`` 45.0 (
 * ``one_matmul=True`` (off by default) computes a linear-first conv's ``Y`` as one ``(V*B, C_in) x (C_in,
   S*C_out)`` MatMul + a Transpose instead of ``S`` broadcast MatMuls: measured slower (56.5 vs 42.4 CPU ms
   at 4 frames per run).
+* ``sum_op=True`` (off by default) exports each chain of Adds as one variadic ONNX ``Sum``: no gain
+  measured (43.8 vs 43.5 CPU ms at 2 frames per run).
 * float32 everywhere, int64 indices, no scatter, no control flow, dynamic batch: a drop-in for
   :func:`export.export_decoder.export_decoder`.
 """
@@ -37,15 +39,41 @@ import torch
 from torch import nn
 
 
+class _Sum(torch.autograd.Function):
+    """Element-wise sum of same-shape tensors, exported as one ONNX ``Sum`` (one kernel, one output)."""
+
+    @staticmethod
+    def forward(ctx, *xs: torch.Tensor) -> torch.Tensor:  # noqa: ARG004 -- autograd signature
+        out = xs[0]
+        for x in xs[1:]:
+            out = out + x
+        return out
+
+    @staticmethod
+    def symbolic(g, *xs):
+        return g.op("Sum", *xs)
+
+
+def _sum(xs: list[torch.Tensor], fused: bool) -> torch.Tensor:
+    if fused:
+        return _Sum.apply(*xs)
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
 class FastS2D(nn.Module):
     """``S2DDecoder``'s function, ``(B, 68, 3)`` mm -> ``(B, N, 3)`` mm, as a faster graph."""
 
     def __init__(self, s2d: nn.Module, *, vertex_major: bool = True, linear_first: str = "auto",
-                 sum_mode: str = "gathers", fuse_up: bool = False, one_matmul: bool = False):
+                 sum_mode: str = "gathers", fuse_up: bool = False, one_matmul: bool = False,
+                 sum_op: bool = False):
         super().__init__()
         if linear_first not in ("auto", "all", "last", "none") or sum_mode not in ("auto", "gathers", "matmul"):
             raise ValueError(f"unknown option linear_first={linear_first!r} / sum_mode={sum_mode!r}")
         self.s2d, self.vertex_major, self.one_matmul = s2d, vertex_major, one_matmul or not vertex_major
+        self.sum_op = sum_op
         self.fused = [False] + [fuse_up and vertex_major and c.out_channels < c.in_channels for c in s2d.convs[1:]]
         for k, up in enumerate(s2d.ups):
             idx, w = up.up_idx.reshape(up.num_vertices, 3), up.up_w.reshape(up.num_vertices, 3)
@@ -84,10 +112,8 @@ class FastS2D(nn.Module):
         return x.index_select(0 if self.vertex_major else 1, idx)
 
     def _up(self, k: int, x: torch.Tensor) -> torch.Tensor:
-        out = self._gather(x, getattr(self, f"ui{k}_0")) * getattr(self, f"uw{k}_0")
-        for j in (1, 2):
-            out = out + self._gather(x, getattr(self, f"ui{k}_{j}")) * getattr(self, f"uw{k}_{j}")
-        return out
+        return _sum([self._gather(x, getattr(self, f"ui{k}_{j}")) * getattr(self, f"uw{k}_{j}") for j in range(3)],
+                    self.sum_op)
 
     def _conv(self, k: int, x: torch.Tensor) -> torch.Tensor:
         conv, mode = self.s2d.convs[k], self.modes[k]
@@ -114,10 +140,7 @@ class FastS2D(nn.Module):
             w = lin.weight.reshape(cout, s, cin).permute(2, 1, 0).reshape(cin, s * cout)  # Y[..., j*cout + o]
             y = torch.matmul(x, w).reshape(x.shape[0], v * s, cout)
         if mode == "gathers":
-            out = self._gather(y, getattr(self, f"si{k}_0"))
-            for j in range(1, s):
-                out = out + self._gather(y, getattr(self, f"si{k}_{j}"))
-            return out + lin.bias
+            return _sum([self._gather(y, getattr(self, f"si{k}_{j}")) for j in range(s)], self.sum_op) + lin.bias
         g = self._gather(y, getattr(self, f"si{k}"))
         g = g.reshape(v, s, -1, cout).transpose(1, 2).reshape(v, -1, s * cout) if self.vertex_major \
             else g.reshape(y.shape[0], v, s * cout)
