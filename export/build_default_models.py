@@ -1,7 +1,7 @@
 """Train the default models on our procedural face and export them into ``models/``.
 
     python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 15]
-        [--s2d-frame-step 4] [--gan-iters 2000] [--threads 1] [--reuse] [--quick]
+        [--s2d-frame-step 4] [--gan-iters 2200] [--threads 1] [--reuse] [--quick]
 
 The one documented way to produce what ships (only our own procedural face feeds it):
 
@@ -69,7 +69,10 @@ def train_generator(data, work: Path, iters: int, seed: int, threads: int, comma
         return work / "gan" / "final.pt", Transitions.load(work / "transitions.npz")
     trans = augment(data, get_preset(PRESET).labels, seed=seed)
     trans_path = trans.save(work / "transitions.npz")
-    ckpt = train(trans_path, work / "gan", TrainConfig(iters=iters, seed=seed, ckpt_every=max(50, iters // 5)),
+    # lr 5e-4, batch 64: the settings docs/gan.md evaluates (the paper's 1e-4 / 128 needs far more iterations
+    # than a 2-core CPU gives in reasonable time; see docs/gan.md)
+    cfg = TrainConfig(iters=iters, seed=seed, lr=5e-4, batch=64, ckpt_every=max(50, iters // 5))
+    ckpt = train(trans_path, work / "gan", cfg,
                  command=command)
     return ckpt, trans
 
@@ -169,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--s2d-epochs", type=int, default=30)
     ap.add_argument("--s2d-minutes", type=float, default=15.0, help="stop S2D training after this many minutes")
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
-    ap.add_argument("--gan-iters", type=int, default=2000)
+    ap.add_argument("--gan-iters", type=int, default=2200)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--reuse", action="store_true",
                     help="re-export the checkpoints already in --work instead of training again")
