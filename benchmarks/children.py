@@ -59,6 +59,8 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
     from facemotion_runtime import FaceMotion
 
     fm = FaceMotion.load(models, threads=threads)
+    if chunk is not None:
+        fm.decode_chunk = chunk  # frames per decoder run
     transitions = max(1, math.ceil((frames - 1) / 29))
     labels = (fm.labels * (transitions + 1))[:transitions + 1]
     t0 = time.perf_counter()
@@ -68,8 +70,7 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
         n = fm.generate(labels, seed=0).num_frames
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            kw = {} if chunk is None else {"chunk": chunk}
-            path = fm.generate_to(Path(tmp) / "out.glb", labels, seed=0, **kw)
+            path = fm.generate_to(Path(tmp) / "out.glb", labels, seed=0)
             size = path.stat().st_size
         n = transitions * 29 + 1
         return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb(),
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
-    ap.add_argument("--chunk", type=int, default=None, help="stream: frames per decode/write chunk")
+    ap.add_argument("--chunk", type=int, default=None, help="frames per decoder run (FaceMotion.decode_chunk)")
     a = ap.parse_args(argv)
     out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))

@@ -41,17 +41,12 @@ class ApiTransition:
 
         self.fm = FaceMotion.load(models_dir, threads=threads)
         self.labels = list(labels or self.fm.labels[:2])
-        self.chunk = chunk
+        if chunk is not None:  # frames per decoder run (FaceMotion.decode_chunk)
+            self.fm.decode_chunk = int(chunk)
 
     def __call__(self, frames: int = 30, transitions: int = 1) -> np.ndarray:
         labels = (self.labels * (transitions + 1))[:transitions + 1]
-        if self.chunk is None:
-            return self.fm.generate(labels, seed=0, frames=frames).vertices
-        from facemotion_runtime.api import (
-            concat,  # the API with a given decode chunk (frames per decoder run)
-        )
-
-        return concat(list(self.fm.generate_chunks(labels, seed=0, frames=frames, chunk=self.chunk))).vertices
+        return self.fm.generate(labels, seed=0, frames=frames).vertices
 
 
 class OrtTransition:

@@ -131,9 +131,9 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
     cs = r.get("chunk_sweep", {})
     if cs:
         chunks = [x["chunk"] for x in next(iter(cs.values()))]
-        L += ["The API transition (1 thread) against the decode chunk (frames per decoder run; the API default "
-              "is 64, so a 30-frame transition is one batch of 30), with the shipped graph and with the same "
-              "decoder as a `FastS2D` graph:", "",
+        L += ["The API transition (1 thread) against the decode chunk (`FaceMotion.decode_chunk`, frames per "
+              f"decoder run; the API default is {r.get('api_decode_chunk', 'n/a')}), with the shipped graph and "
+              "with the same decoder as a `FastS2D` graph:", "",
               "| graph | " + " | ".join(f"chunk {c}" for c in chunks) + " |", "|---|" + "---|" * len(chunks)]
         L += [f"| {g} | " + " | ".join(f"{_f(x['median_ms'])} ms" for x in rows) + " |" for g, rows in cs.items()]
         L.append("")
@@ -146,7 +146,7 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
     for a, b in zip(r["rss"]["memory"], r["rss"]["stream"]):
         L.append(f"| {a['frames']} | {_f(a['maxrss_mb'])} | {_f(b['maxrss_mb'])} |")
     if r.get("rss_by_chunk"):
-        L += ["", "Peak RSS of `generate_to(.glb)` against the decode/write chunk (" +
+        L += ["", "Peak RSS of `generate_to(.glb)` against the decode chunk (frames per decoder run; " +
               f"{r['rss_by_chunk'][0]['frames']} frames): " +
               ", ".join(f"chunk {x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in r["rss_by_chunk"]) + "."]
     c = r["cold_start"]
@@ -186,10 +186,11 @@ def _analysis(r: dict) -> list[str]:
     if rbc:
         L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames in memory, "
                  "goal < 200 MB): the decoder's intermediate tensors grow with the frames per decoder run "
-                 "(onnxruntime keeps its arena at the peak). `generate_to` with chunk " +
+                 "(onnxruntime keeps its arena at the peak). `generate_to` with decode chunk " +
                  ", ".join(f"{x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in rbc) +
-                 f" ({rbc[0]['frames']} frames). Decoding in runs of <= 4-8 frames (independent of the write "
-                 "chunk) bounds memory; the `.glb` writer spools to disk, so streaming output is flat in length.")
+                 f" ({rbc[0]['frames']} frames; the API decodes {r.get('api_decode_chunk', 'n/a')} frames per run). "
+                 "Small decoder runs bound memory; the `.glb` writer spools to disk, so streaming output is flat "
+                 "in length.")
     cs = r.get("chunk_sweep", {})
     if cs:
         best = {k: min(v, key=lambda x: x["median_ms"]) for k, v in cs.items()}

@@ -90,6 +90,9 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     _stage("decode-chunk sweep", t_start)
     res["chunk_sweep"] = measure.chunk_sweep(main, [1, 30] if quick else [1, 4, 8, 30], reps)
     res["import_s"] = measure.import_times()
+    from facemotion_runtime import api
+
+    res["api_decode_chunk"] = getattr(api, "DECODE_CHUNK", getattr(api, "DEFAULT_CHUNK", None))
     _stage("frame scaling", t_start)
     res["frame_scaling"] = measure.frame_scaling(main, [1, 2] if quick else [1, 4, 10, 21], reps)
     _stage("cold start", t_start)
