@@ -18,6 +18,8 @@ computes its output up to float32 reassociation (<= 1e-4 mm against torch):
 * ``fuse_up=True`` (off by default) folds each up-sampling into the next linear-first conv: ``Z = x W`` on
   the *coarse* level (4x fewer multiply-adds), then ``3*S`` weighted rows per fine vertex (one Gather + a
   batched MatMul). Fastest at 30 frames per run, slowest at 1, and its gathered tensor grows with the batch.
+  ``fuse_up="last"`` folds only the last up-sampling (into the 16 -> 3 conv): 36.8 vs 37.8 CPU ms at 4 frames
+  per run, 36.4 vs 42.7 at 8 (lightly loaded rerun) -- within the noise at 4, so not the default yet.
 
 Measured (bundled 5,094-vertex decoder, onnxruntime 1 thread, CPU ms per 30 frames, medians of 11 on a
 loaded 2-core machine; /tmp bench in the commit message): plain graph 80.2 (4 frames per run: 86.7),
@@ -67,14 +69,15 @@ class FastS2D(nn.Module):
     """``S2DDecoder``'s function, ``(B, 68, 3)`` mm -> ``(B, N, 3)`` mm, as a faster graph."""
 
     def __init__(self, s2d: nn.Module, *, vertex_major: bool = True, linear_first: str = "auto",
-                 sum_mode: str = "gathers", fuse_up: bool = False, one_matmul: bool = False,
+                 sum_mode: str = "gathers", fuse_up: bool | str = False, one_matmul: bool = False,
                  sum_op: bool = False):
         super().__init__()
         if linear_first not in ("auto", "all", "last", "none") or sum_mode not in ("auto", "gathers", "matmul"):
             raise ValueError(f"unknown option linear_first={linear_first!r} / sum_mode={sum_mode!r}")
         self.s2d, self.vertex_major, self.one_matmul = s2d, vertex_major, one_matmul or not vertex_major
         self.sum_op = sum_op
-        self.fused = [False] + [fuse_up and vertex_major and c.out_channels < c.in_channels for c in s2d.convs[1:]]
+        fuse_at = {False: (), True: range(1, len(s2d.convs)), "last": (len(s2d.convs) - 1,)}[fuse_up]
+        self.fused = [k in fuse_at and vertex_major and c.out_channels < c.in_channels for k, c in enumerate(s2d.convs)]
         for k, up in enumerate(s2d.ups):
             idx, w = up.up_idx.reshape(up.num_vertices, 3), up.up_w.reshape(up.num_vertices, 3)
             for j in range(3):

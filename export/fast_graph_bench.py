@@ -23,7 +23,7 @@ from .fast_graph import FastS2D
 from .onnx_export import max_abs_errors
 
 VARIANTS = {"plain": None, "fast": {}, "fast_batch_major": {"vertex_major": False},
-            "fast_sum_op": {"sum_op": True}, "fast_sum_op_fuse_up": {"sum_op": True, "fuse_up": True}}
+            "fast_fuse_up": {"fuse_up": True}, "fast_fuse_up_last": {"fuse_up": "last"}}
 CHUNKS = (1, 2, 4, 8, 30)
 
 
