@@ -242,7 +242,7 @@ class Setup:
     generator: ModelPair
     decoder: ModelPair
     note: str
-    fast_decoder: Path | None = None  # the same decoder weights as a FastS2D graph (benchmarks.fast_decoder)
+    fast_decoder: Path | None = None  # the same decoder weights as a FastS2D graph (export.fast_graph)
 
 
 def setups(include_subdivided: bool = True, include_ict: bool = True) -> list[Setup]:
@@ -281,12 +281,12 @@ def setups(include_subdivided: bool = True, include_ict: bool = True) -> list[Se
 
 
 def fast_decoder_onnx(setup: Setup) -> Path | None:
-    """Export the setup's torch decoder as a :class:`~benchmarks.fast_decoder.FastS2D` graph (same weights)."""
+    """Export the setup's torch decoder as a :class:`~export.fast_graph.FastS2D` graph (same weights)."""
     if decoder_kind(setup.decoder.torch_module) != "S2DDecoder":
         return None
     import hashlib
 
-    from .fast_decoder import FastS2D
+    from export.fast_graph import FastS2D
 
     digest = hashlib.sha256(setup.decoder.onnx_path.read_bytes()).hexdigest()[:12]
     path = cache_dir() / f"fast-decoder-{digest}.onnx"  # never next to a shipped model

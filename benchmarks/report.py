@@ -92,7 +92,7 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
           "`api` = `FaceMotion.generate([a, b])` (generator, SRVF integration, decoder, displacement, Sequence); "
           "`ort_stages` = the same stages on the ONNX files; `torch_eager` = the torch generator + the same numpy "
           "SRVF + the torch decoder (same weights as the ONNX files); `fast` = `ort_stages` with the decoder exported "
-          "as `benchmarks.fast_decoder.FastS2D` (same function). Median wall ms over the repeats (frames/s = 30 / "
+          "as `export.fast_graph.FastS2D` (same function). Median wall ms over the repeats (frames/s = 30 / "
           "median); CPU ms = the process's CPU time per call (all threads; with 1 thread on a shared machine it is "
           "close to the wall time an idle machine would show).", "",
           "| face | threads | api ms | ort_stages ms | fast ms | torch eager ms | api frames/s | speed-up vs torch | "
