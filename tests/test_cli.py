@@ -68,6 +68,17 @@ def test_generate_glb_with_preview(models, tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_gif_preview_plays_in_real_time(models, tmp_path):
+    from PIL import Image
+
+    res = fm("generate", "--models", models, "--sequence", "neutral,high_smile,neutral", "--frames", 9,
+             "--fps", 30, "--out", tmp_path / "a.npz", "--preview", tmp_path / "p.gif")
+    assert res.returncode == 0, res.stderr
+    gif = Image.open(tmp_path / "p.gif")
+    assert gif.n_frames == 9  # 17 frames at 30 fps, every 2nd frame at 15 fps
+    assert abs(gif.n_frames * gif.info["duration"] / 1000 - 17 / 30) < 0.05
+
+
 def test_unknown_label_lists_valid_ones(models, tmp_path):
     res = fm("generate", "--models", models, "--sequence", "neutral,smirk", "--out", tmp_path / "a.npz")
     assert_user_error(res, "unknown label 'smirk'", "valid labels: " + ", ".join(LABELS))

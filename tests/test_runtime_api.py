@@ -48,12 +48,27 @@ def test_generate_matches_independent_pipeline(fm, models):
     for i in range(2):
         unit, a = to_unit(resample_srvf(normalise_point(q[i]) * np.sqrt(amp[i]), 11))
         track = landmark_track((unit, a), start, reference=lm)
+        if i == 1:  # ends in "neutral": the offset of the end is spread linearly over the transition
+            track = track + np.linspace(0, 1, 12)[:, None, None] * (lm - track[-1])
         parts.append(track[1:])
         start = track[-1]
     track = np.concatenate(parts)
     d = dec.run(None, {"landmark_displacement": (track - lm).astype(np.float32)})[0]
     np.testing.assert_allclose(seq.vertices, face + d, atol=1e-3)
     np.testing.assert_allclose(fm.landmark_track(labels, seed=4, frames=12)[0], track, atol=1e-4)
+
+
+def test_transitions_to_neutral_end_on_the_neutral(models):
+    labels = ["neutral", "mouth_open", "bareteeth", "neutral"]
+    anchored = FaceMotion.load(models, threads=1)
+    free = FaceMotion.load(models, threads=1)
+    free.anchor_neutral = False
+    lm = anchored.face.vertices[anchored.landmark_indices]
+    a, _ = anchored.landmark_track(labels, seed=3, frames=20)
+    b, _ = free.landmark_track(labels, seed=3, frames=20)
+    np.testing.assert_allclose(a[-1], lm, atol=1e-9)
+    assert np.abs(b[-1] - lm).max() > 1e-3  # the generated end alone drifts off the neutral
+    np.testing.assert_allclose(a[:39], b[:39])  # only the transition into neutral is touched
 
 
 def test_frames_labels_and_seed(fm):

@@ -70,9 +70,12 @@ def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
-    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK):
+    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK, anchor_neutral: bool = True):
         self.bundle = bundle
         self.decode_chunk = max(1, int(decode_chunk))
+        #: a transition that ends in "neutral" ends exactly on the face's neutral landmarks: the generated
+        #: end's offset is spread linearly over that transition, so drift cannot build up across a sequence
+        self.anchor_neutral = bool(anchor_neutral)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
@@ -153,6 +156,8 @@ class FaceMotion:
         parts, frame_labels = [start[None]], [names[0]]
         for i in range(len(ids) - 1):
             track = self._play(Motion(motions.unit[i], motions.amplitude[i]), frames, start, lm)
+            if self.anchor_neutral and names[i + 1] == "neutral":
+                track = track + np.linspace(0.0, 1.0, frames)[:, None, None] * (lm - track[-1])
             parts.append(track[1:])
             half = (frames - 1) / 2
             frame_labels += [names[i] if t < half else names[i + 1] for t in range(1, frames)]

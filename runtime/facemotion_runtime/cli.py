@@ -17,9 +17,12 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .errors import FaceMotionError, InputError
 
 EXIT_USER_ERROR = 2
+PREVIEW_FPS = 15.0  # GIF frame rate at most (a GIF's delays are in 10 ms steps; browsers floor short ones)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -89,7 +92,8 @@ def _preview(seq, path: Path) -> None:
 
     suffix = path.suffix.lower()
     if suffix == ".gif":
-        preview.save_gif(seq.vertices, seq.faces, path, fps=min(seq.fps, 15.0))
+        step = max(1, int(np.ceil(seq.fps / PREVIEW_FPS)))  # every step-th frame: plays in real time
+        preview.save_gif(seq.vertices[::step], seq.faces, path, fps=seq.fps / step)
     elif suffix == ".png":
         preview.contact_sheet(seq.vertices, seq.faces, path, labels=seq.labels)
     else:
