@@ -29,7 +29,7 @@ print("OK", fr.__version__, fr.__file__)
 
 
 @pytest.mark.slow
-def test_wheel_installs_and_runs_without_torch(tmp_path):
+def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
     dist = tmp_path / "dist"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
                     "-w", str(dist), str(REPO)], check=True)
@@ -37,7 +37,8 @@ def test_wheel_installs_and_runs_without_torch(tmp_path):
     assert len(wheels) == 1
     wheel = wheels[0]
     names = zipfile.ZipFile(wheel).namelist()
-    print(f"\nwheel {wheel.name}: {wheel.stat().st_size / 1e6:.2f} MB, {len(names)} files")
+    with capsys.disabled():  # shown in the test log, not captured
+        print(f"\nwheel {wheel.name}: {wheel.stat().st_size / 1e6:.2f} MB, {len(names)} files")
     assert any(n.startswith("facemotion_runtime/srvf.py") for n in names)
     assert not [n for n in names if n.startswith(("training/", "export/", "tests/", "benchmarks/"))]
     assert not [n for n in names if n.endswith(".py") and ("torch" in Path(n).stem)]
