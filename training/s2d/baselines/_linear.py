@@ -53,6 +53,18 @@ class LinearLandmarkModel:
         return out.reshape(len(lm_disp), -1, 3)
 
 
+class FittedLinearBaseline:
+    """Shared ``predict`` of the linear baselines: their fitted :class:`LinearLandmarkModel` does the work."""
+
+    name: str = "linear"
+    model: LinearLandmarkModel | None = None
+
+    def predict(self, lm_disp: np.ndarray, neutrals: np.ndarray | None = None) -> np.ndarray:
+        if self.model is None:
+            raise RuntimeError(f"{type(self).__name__}.predict called before fit")
+        return self.model.predict(lm_disp)
+
+
 def mean_vertex_error(pred: np.ndarray, gt: np.ndarray) -> float:
     """Mean per-vertex Euclidean error of (B, N, 3) (or flattened (B, N*3)) arrays."""
     d = (np.asarray(pred, np.float32).reshape(len(gt), -1) - np.asarray(gt, np.float32).reshape(len(gt), -1))

@@ -19,11 +19,11 @@ from sklearn.exceptions import ConvergenceWarning
 from training.data.dataset import FaceData
 
 from ..frames import FrameSet, cached_frame_set, split_takes
-from ._linear import LAMBDA_GRID, LinearLandmarkModel, choose_lambda
+from ._linear import LAMBDA_GRID, FittedLinearBaseline, LinearLandmarkModel, choose_lambda
 from .pca import frames_pca
 
 
-class DL3DMM:
+class DL3DMM(FittedLinearBaseline):
     """Dictionary-learning 3DMM. ``fit(FaceData)``; ``predict(lm_disp (B,68,3), neutrals) -> (B,N,3)``."""
 
     def __init__(self, n_atoms: int = 220, alpha: float = 0.05, rank: int = 400, max_iter: int = 5,
@@ -71,8 +71,3 @@ class DL3DMM:
         self.model.lam = lam
         self.lam_ = lam
         return self
-
-    def predict(self, lm_disp: np.ndarray, neutrals: np.ndarray | None = None) -> np.ndarray:
-        if self.model is None:
-            raise RuntimeError("DL3DMM.predict called before fit")
-        return self.model.predict(lm_disp)

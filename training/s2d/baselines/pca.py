@@ -14,7 +14,7 @@ import numpy as np
 from training.data.dataset import FaceData
 
 from ..frames import FrameSet, cached_frame_set, split_takes
-from ._linear import LAMBDA_GRID, LinearLandmarkModel, choose_lambda
+from ._linear import LAMBDA_GRID, FittedLinearBaseline, LinearLandmarkModel, choose_lambda
 
 _MEMO: dict = {}
 
@@ -59,7 +59,7 @@ def frames_pca(fs: FrameSet, k: int, seed: int = 0):
     return mean, comps[:k], var[:k], total
 
 
-class PCA3DMM:
+class PCA3DMM(FittedLinearBaseline):
     """PCA-k 3DMM. ``fit(train FaceData)``; ``predict(lm_disp (B,68,3), neutrals) -> (B,N,3)`` mm."""
 
     def __init__(self, k: int = 220, grid: tuple[float, ...] = LAMBDA_GRID, seed: int = 0):
@@ -93,8 +93,3 @@ class PCA3DMM:
         self.n_components_ = len(self.model.basis)
         self.lam_ = lam
         return self
-
-    def predict(self, lm_disp: np.ndarray, neutrals: np.ndarray | None = None) -> np.ndarray:
-        if self.model is None:
-            raise RuntimeError("PCA3DMM.predict called before fit")
-        return self.model.predict(lm_disp)
