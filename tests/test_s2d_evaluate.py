@@ -40,13 +40,40 @@ def test_quick_toy_run_writes_tables_figures_and_json(tmp_path):
         assert set(table) == {"S2D-Dec", "PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM"}
         for v in table.values():
             assert np.isfinite(v["mean_mm"]) and v["mean_mm"] > 0 and v["std_mm"] > 0 and v["frames"] > 0
-    assert set(res["ours"]["ablation"]) == {"L_dr only", "L_dr + L_pr (no weights)", "L_dr + L_pr (weighted)"}
+    assert set(res["ours"]["ablation"]) == {"L_dr only", "L_dr + L_pr (no weights)", "L_dr + L_pr (weighted)",
+                                            "L_dr + L_pr (weighted), constant lr (paper)"}
     md = (tmp_path / "s2d.md").read_text()
     assert "Table 1" in md and "Table 3" in md and "Table 4" in md and "python -m training.s2d.evaluate" in md
     for kind in ("cumulative", "heatmap"):
         png = tmp_path / "img" / f"s2d_{kind}_ours.png"
         assert png.is_file() and 5_000 < png.stat().st_size < 300_000
         assert f"img/s2d_{kind}_ours.png" in md
+
+
+def test_results_are_cached_per_split_and_method_and_keyed_by_settings():
+    from training.s2d.baselines import PCA3DMM
+    from training.s2d.evaluate import run_splits
+
+    data = toy_data(subjects=6, labels=4, frames=6, subdivisions=2)
+    splits = P.identity_folds(data, 3)
+    fits = []
+
+    class Counted(PCA3DMM):
+        def fit(self, train):
+            fits.append(train.subjects)
+            return super().fit(train)
+
+    facs = {"PCA": lambda: Counted(4)}
+    first, info1 = run_splits(splits[:2], facs, "t", {"PCA": {"k": 4}})
+    assert len(fits) == 2 and info1["cached"] == 0
+    again, info2 = run_splits(splits, facs, "t", {"PCA": {"k": 4}})  # one more fold: only it is fitted
+    assert len(fits) == 3 and info2["cached"] == 2 and fits[-1] == splits[2].train.subjects
+    assert again["PCA"].count > first["PCA"].count
+    assert info2["first"]["PCA"].total == info1["first"]["PCA"].total
+    run_splits(splits[:1], facs, "t", {"PCA": {"k": 5}})  # other settings: fitted again
+    assert len(fits) == 4
+    run_splits(splits[:1], facs, "t", {"PCA": {"k": 4}}, keep={})  # models wanted: no cache
+    assert len(fits) == 5
 
 
 def _procedural_rig():

@@ -116,3 +116,16 @@ def test_ddp_torchrun_two_processes(data, tmp_path):
     ck = load_checkpoint(out / "best.pt")
     assert ck["train_command"].startswith("torchrun --nproc_per_node 2 -m training.s2d.train --data")
     assert load_decoder(out / "best.pt").num_vertices == data.num_vertices
+
+
+def test_cosine_schedule_decays_from_lr_to_a_hundredth_and_constant_stays():
+    from training.s2d.train import TrainConfig, learning_rate
+
+    cos = TrainConfig(lr=1e-3, epochs=10, schedule="cosine")
+    rates = [learning_rate(cos, e) for e in np.linspace(0, 10, 41)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-5)
+    assert all(a > b for a, b in zip(rates, rates[1:]))  # strictly decreasing
+    assert learning_rate(cos, 5.0) == pytest.approx(0.5 * (1e-3 + 1e-5))
+    assert learning_rate(TrainConfig(lr=1e-3, schedule="constant"), 7.3) == 1e-3
+    with pytest.raises(ValueError, match="schedule"):
+        learning_rate(TrainConfig(schedule="step"), 1.0)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from facemotion_runtime._atomic import atomic_path
 
 
 @dataclass
@@ -83,9 +84,8 @@ class FaceData:
             "vertices": np.concatenate([t.vertices for t in self.takes], dtype=np.float32)
             if self.takes else np.zeros((0, self.num_vertices, 3), np.float32),
         }
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:  # a unique temporary: concurrent writers of one cache file do not collide
+            np.savez(tmp, **arrays)
         return path
 
     @classmethod

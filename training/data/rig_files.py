@@ -22,6 +22,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import FaceMotionError
 from facemotion_runtime.mesh_io import read_mesh
 
@@ -150,12 +151,10 @@ def load_rig_folder(path: str | os.PathLike, units: str | None = None, name: str
             pass  # a broken cache file is rebuilt below
     rig = _parse_folder(folder, units, name)
     if use_cache:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_name(cache.name + ".tmp.npz")
-        np.savez(tmp, name=np.asarray(rig.name), neutral=rig.neutral, faces=rig.faces, landmarks=rig.landmarks,
-                 shape_names=np.asarray(rig.shape_names), shape_deltas=rig.shape_deltas.astype(np.float32),
-                 identity_basis=rig.identity_basis.astype(np.float32))
-        os.replace(tmp, cache)
+        with atomic_path(cache) as tmp:
+            np.savez(tmp, name=np.asarray(rig.name), neutral=rig.neutral, faces=rig.faces, landmarks=rig.landmarks,
+                     shape_names=np.asarray(rig.shape_names), shape_deltas=rig.shape_deltas.astype(np.float32),
+                     identity_basis=rig.identity_basis.astype(np.float32))
         # the first load and cached loads must agree: round the deltas as the cache stores them
         rig.shape_deltas = rig.shape_deltas.astype(np.float32).astype(np.float64)
         rig.identity_basis = rig.identity_basis.astype(np.float32).astype(np.float64)

@@ -28,7 +28,7 @@ from training.data.dataset import FaceData
 
 from . import protocols as P
 from .frames import frame_set
-from .methods import make_factories
+from .methods import make_factories, method_configs
 from .metrics import ErrorStats, evaluate_method
 
 
@@ -43,8 +43,9 @@ class Settings:
     coma_step: int = 10  # frame sub-sampling of coma-like
     emo_step: int = 20  # frame sub-sampling of emotions
     seed: int = 0
-    s2d_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 3.5})
-    n3dmm_config: dict = field(default_factory=lambda: {"epochs": 40, "max_minutes": 2.5})
+    # fixed epoch counts (deterministic, equal across the ablation), cosine learning-rate decay
+    s2d_config: dict = field(default_factory=lambda: {"epochs": 12, "schedule": "cosine"})
+    n3dmm_config: dict = field(default_factory=lambda: {"epochs": 12, "max_minutes": 2.0})
     dl_atoms: int = 220
     dl_iter: int = 3
     methods: tuple[str, ...] = ("S2D-Dec", "PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM")
@@ -58,7 +59,7 @@ class Settings:
 def quick_settings(rigs: tuple[str, ...] = ("ours",), data: str = "preset") -> Settings:
     """CI-sized: tiny data, 2-fold (first fold only), a few seconds of training per model."""
     return Settings(rigs=rigs, quick=True, folds=2, max_folds={r: 1 for r in rigs}, coma_step=40, emo_step=60,
-                    s2d_config={"epochs": 2, "channels": (16, 16, 8, 8, 8), "max_minutes": 0.05},
+                    s2d_config={"epochs": 2, "channels": (16, 16, 8, 8, 8), "schedule": "cosine"},
                     n3dmm_config={"epochs": 2, "max_steps": 20, "enc": (4, 8, 8, 8), "dec": (8, 8, 8, 8, 4)},
                     dl_atoms=16, dl_iter=2, transfer_targets=2, data=data)
 
@@ -92,33 +93,51 @@ def load_sets(rig: str, s: Settings) -> tuple[FaceData, FaceData]:
     return coma, emo
 
 
-def run_splits(splits: list[P.Split], factories: dict, label: str, trained: dict | None = None,
+def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict | None = None,
                keep: dict | None = None) -> tuple[dict[str, ErrorStats], dict]:
     """Pooled errors of each method over the splits; ``info`` holds fold names, timings, fit details
-    and (``first``) each method's errors on the first split alone."""
+    and (``first``) each method's errors on the first split alone.
+
+    With ``configs`` ({method: its settings}) each (split, method) result is cached on disk
+    (:mod:`training.s2d.result_cache`), so a repeated or extended run (more folds) skips what it has
+    already measured. ``keep`` (the fitted models are wanted) disables the cache."""
+    from . import result_cache
+
     pooled: dict[str, ErrorStats] = {}
-    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}}
+    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}, "cached": 0}
     for i, sp in enumerate(splits):
         fs = frame_set(sp.test)
         n_train = sum(len(t.vertices) for t in sp.train.takes)
         info["splits"].append(f"{sp.name}: {n_train} train / {len(fs)} test frames")
+        data_key = result_cache.split_digest(sp.train, sp.test) if configs is not None and keep is None else None
         for name, make in factories.items():
-            t0 = time.time()
-            method = make().fit(sp.train)
-            fit_s = time.time() - t0
-            st = evaluate_method(method, fs)
+            key = None if data_key is None else result_cache.key(data_key, name, configs.get(name, {}))
+            hit = None if key is None else result_cache.load(key)
+            was_cached = hit is not None
+            if hit is None:
+                t0 = time.time()
+                method = make().fit(sp.train)
+                fit_s = time.time() - t0
+                st = evaluate_method(method, fs)
+                det = {k: getattr(method, k) for k in ("k99_", "lam_", "n_components_", "retained_", "steps_")
+                       if getattr(method, k, None) is not None}
+                if getattr(method, "log_", ""):
+                    det["epochs"] = sum(1 for ln in method.log_.splitlines() if ln.startswith("epoch"))
+                hit = {"stats": st, "details": det, "seconds": time.time() - t0, "fit_seconds": fit_s}
+                if key is not None:
+                    result_cache.save(key, hit)
+                if keep is not None:
+                    keep[name] = method
+            else:
+                info["cached"] += 1
+            st = hit["stats"]
             pooled[name] = st if name not in pooled else pooled[name].merge(st)
             if i == 0:
                 info["first"][name] = st
-            info["seconds"][name] = info["seconds"].get(name, 0.0) + time.time() - t0
-            det = {k: getattr(method, k) for k in ("k99_", "lam_", "n_components_", "retained_", "steps_")
-                   if getattr(method, k, None) is not None}
-            if getattr(method, "log_", ""):
-                det["epochs"] = sum(1 for ln in method.log_.splitlines() if ln.startswith("epoch"))
-            info["details"].setdefault(name, []).append(det)
-            _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm (fit {fit_s:.0f} s)")
-            if keep is not None:
-                keep[name] = method
+            info["seconds"][name] = info["seconds"].get(name, 0.0) + hit["seconds"]
+            info["details"].setdefault(name, []).append(hit["details"])
+            _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm "
+                 f"(fit {hit['fit_seconds']:.0f} s{', from the cache' if was_cached else ''})")
     return pooled, info
 
 
@@ -135,6 +154,7 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
         template = np.mean([coma.neutrals[k] for k in coma.subjects], axis=0)
         hierarchy = build_hierarchy(template, coma.faces)
     factories = make_factories(s, hierarchy, include=s.methods)
+    configs = method_configs(s)
     state.setdefault("mesh", {})[rig] = (np.mean([coma.neutrals[k] for k in coma.subjects], axis=0), coma.faces)
     nf = s.max_folds.get(rig)
     res, stats, info = state["results"].setdefault(rig, {}), state["stats"].setdefault(rig, {}), \
@@ -147,7 +167,7 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
     extras = rig == (s.extras_rig or s.rigs[0])
 
     def run(proto: str, splits: list[P.Split], figures: bool = False, keep: dict | None = None) -> None:
-        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", keep=keep)
+        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", configs, keep=keep)
         res[proto] = {m: st.summary() for m, st in stats[proto].items()}
         write_outputs(state, s, out, figures=figures)
 
@@ -193,15 +213,20 @@ def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, inf
 
     split = P.expression_folds(coma, s.folds)[0]
     names = {"dr": "L_dr only", "dr+pr": "L_dr + L_pr (no weights)", "dr+wpr": "L_dr + L_pr (weighted)"}
-    facs = {names[mode]: (lambda mode=mode: S2DMethod(names[mode], **{**s.s2d_config, "loss": mode}))
-            for mode in ("dr", "dr+pr")}
-    stats["ablation"], info["ablation"] = run_splits([split], facs, f"{rig}/ablation")
+    configs = {names[mode]: {**s.s2d_config, "loss": mode} for mode in ("dr", "dr+pr")}
+    if s.s2d_config.get("schedule", "constant") != "constant":  # what the learning-rate decay brings
+        configs[CONSTANT_LR] = {**s.s2d_config, "schedule": "constant"}
+    facs = {name: (lambda name=name: S2DMethod(name, **configs[name])) for name in configs}
+    stats["ablation"], info["ablation"] = run_splits([split], facs, f"{rig}/ablation", configs)
     # the weighted-L_pr model is S2D-Dec of expression fold 1 (same split and settings), not retrained
     first = info.get("expression", {}).get("first", {}).get("S2D-Dec")
     if first is not None:
         stats["ablation"][names["dr+wpr"]] = first
     res["ablation"] = {m: st.summary() for m, st in stats["ablation"].items()}
     info["ablation"]["splits"].append("L_dr + L_pr (weighted) = S2D-Dec of that fold in the expression protocol")
+
+
+CONSTANT_LR = "L_dr + L_pr (weighted), constant lr (paper)"
 
 
 def _parallel(argv: list[str], rigs: tuple[str, ...], jobs: int, state: dict, s: Settings, out: Path) -> int:
@@ -251,7 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--toy", action="store_true", help="use the built-in toy data instead of the synthesiser")
     p.add_argument("--s2d-minutes", type=float, default=None, help="CPU budget of each S2D-Dec training")
     p.add_argument("--n3dmm-minutes", type=float, default=None, help="budget of each Neural3DMM training")
-    p.add_argument("--epochs", type=int, default=None, help="epoch cap of S2D-Dec and Neural3DMM trainings")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of S2D-Dec and Neural3DMM trainings")
+    p.add_argument("--schedule", choices=("constant", "cosine"), default=None,
+                   help="S2D-Dec learning rate: cosine decay (default) or constant (paper)")
     p.add_argument("--frame-steps", default=None, help="coma-like,emotions frame sub-sampling, e.g. 10,20")
     p.add_argument("--extras-rig", default=None, help="rig of the cross / transfer / ablation tests (default: first)")
     p.add_argument("--jobs", type=int, default=1,
@@ -278,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         s.n3dmm_config["max_minutes"] = a.n3dmm_minutes
     if a.epochs is not None:
         s.s2d_config["epochs"] = s.n3dmm_config["epochs"] = a.epochs
+    if a.schedule is not None:
+        s.s2d_config["schedule"] = a.schedule
     if a.frame_steps:
         s.coma_step, s.emo_step = (int(x) for x in a.frame_steps.split(","))
     s.command = "python -m training.s2d.evaluate " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -56,6 +56,13 @@ def _ckpt_dir() -> Path:
     return path
 
 
+def method_configs(settings) -> dict[str, dict]:
+    """{method name: the settings its result depends on} (keys of the evaluation's result cache)."""
+    s = settings
+    return {"S2D-Dec": dict(s.s2d_config), "PCA-38": {"k": 38}, "PCA-220": {"k": 220},
+            "DL-3DMM": {"atoms": s.dl_atoms, "iter": s.dl_iter}, "Neural3DMM": dict(s.n3dmm_config)}
+
+
 def make_factories(settings, hierarchy=None, include: tuple[str, ...] | None = None) -> dict[str, Callable[[], object]]:
     """{method name: zero-argument constructor} of the compared methods for ``settings``."""
     from .baselines.neural3dmm import Neural3DMM

@@ -52,6 +52,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     val_split: str = "subject"  # "subject" or "random"
     loss: str = "dr+wpr"  # "dr", "dr+pr", "dr+wpr"
+    schedule: str = "constant"  # learning rate: "constant" (paper) or "cosine" (to lr / 100 at the last epoch)
     beta1: float = 1.0
     beta2: float = 0.1
     channels: tuple[int, ...] = (128, 64, 32, 32, 16)
@@ -152,6 +153,16 @@ def _scale(a: np.ndarray) -> float:
     return s if np.isfinite(s) and s > 1e-8 else 1.0
 
 
+def learning_rate(cfg: TrainConfig, epoch: float) -> float:
+    """The learning rate at a (fractional) epoch: constant, or cosine from ``lr`` to ``lr / 100``."""
+    if cfg.schedule == "constant":
+        return cfg.lr
+    if cfg.schedule == "cosine":
+        t = min(max(epoch / max(cfg.epochs, 1), 0.0), 1.0)
+        return cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * t)))
+    raise ValueError(f"schedule must be 'constant' or 'cosine', got {cfg.schedule!r}")
+
+
 def _log(path: Path, line: str) -> None:
     with open(path, "a") as f:
         f.write(line + "\n")
@@ -212,7 +223,9 @@ def train_s2d(data: FaceData | S2DArrays, config: TrainConfig | None = None) -> 
         if cfg.progress and rank == 0:
             from tqdm import tqdm
             it = tqdm(loader, desc=f"epoch {epoch}", leave=False, file=sys.stderr)
-        for xb, yb in it:
+        for i, (xb, yb) in enumerate(it):
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(cfg, epoch + i / max(len(loader), 1))
             opt.zero_grad(set_to_none=True)
             loss, parts = loss_fn(net(xb), yb)
             loss.backward()
@@ -259,13 +272,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--val-fraction", type=float, default=0.1)
     p.add_argument("--val-split", choices=("subject", "random"), default="subject")
     p.add_argument("--loss", choices=("dr", "dr+pr", "dr+wpr"), default="dr+wpr")
+    p.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning rate over the epochs: constant (paper) or cosine decay to lr/100")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--max-minutes", type=float, default=None)
     p.add_argument("--resume", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     cfg = TrainConfig(out=a.out, epochs=a.epochs, batch=a.batch, lr=a.lr, seed=a.seed, frame_step=a.frame_step,
-                      val_fraction=a.val_fraction, val_split=a.val_split, loss=a.loss, threads=a.threads,
+                      val_fraction=a.val_fraction, val_split=a.val_split, loss=a.loss, schedule=a.schedule,
+                      threads=a.threads,
                       resume=a.resume, max_minutes=a.max_minutes, progress=not a.no_progress,
                       train_command=_command(argv if argv is not None else sys.argv[1:]))
     path = train_s2d(FaceData.load(a.data), cfg)
