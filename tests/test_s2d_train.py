@@ -127,5 +127,9 @@ def test_cosine_schedule_decays_from_lr_to_a_hundredth_and_constant_stays():
     assert all(a > b for a, b in zip(rates, rates[1:]))  # strictly decreasing
     assert learning_rate(cos, 5.0) == pytest.approx(0.5 * (1e-3 + 1e-5))
     assert learning_rate(TrainConfig(lr=1e-3, schedule="constant"), 7.3) == 1e-3
+    timed = TrainConfig(lr=1e-3, epochs=100, schedule="cosine", max_minutes=10.0)  # the budget ends first
+    assert learning_rate(timed, 1.0, minutes=5.0) == pytest.approx(learning_rate(cos, 5.0))
+    assert learning_rate(timed, 1.0, minutes=12.0) == pytest.approx(1e-5)
+    assert learning_rate(timed, 50.0, minutes=1.0) == pytest.approx(learning_rate(cos, 5.0))
     with pytest.raises(ValueError, match="schedule"):
         learning_rate(TrainConfig(schedule="step"), 1.0)

@@ -20,9 +20,10 @@ numbers are in `docs/results/s2d.json` (`{rig: {protocol: {method: {mean_mm, std
 METHODS = """## Methods (same data, same splits)
 
 * **S2D-Dec** - `training.s2d.train.train_s2d` (spiral decoder 204 -> 128/64/32/32/16 -> 3 on a 4-level
-  quadric hierarchy, loss L_dr + 0.1 L_pr with landmark-distance weights, Adam 1e-3, batch 16), stopped
-  at the epoch that passes its CPU time budget (best validation epoch kept; validation = 10 % of the
-  training subjects).
+  quadric hierarchy, loss L_dr + 0.1 L_pr with landmark-distance weights, Adam, batch 16), trained for a
+  fixed number of epochs (under Settings) with the learning rate decayed by a cosine from 1e-3 to 1e-5
+  (the paper keeps 1e-3; the last row of Table 4 is the constant rate, to show what the decay brings);
+  best validation epoch kept; validation = 10 % of the training subjects.
 * **PCA-38 / PCA-220** - PCA of the training dense displacements (flattened N*3), k = 38 and k = 220
   (capped at frames - 1); coefficients from the landmark rows by Tikhonov-regularised least squares
   (ridge scaled by the PCA variances, closed form, lambda chosen on a 15 % take-level validation split,
@@ -35,7 +36,8 @@ METHODS = """## Methods (same data, same splits)
 * **Neural3DMM** (modified, as in the paper) - spiral mesh encoder of the subject's neutral -> 16-d
   latent, concatenated with the 204-d landmark displacement, spiral decoder on the same hierarchy
   (`training.s2d.layers`), trained with the same weighted L_pr loss plus the auto-encoder's neutral
-  reconstruction (0.1), Adam 1e-3 with cosine decay over the same kind of CPU budget.
+  reconstruction (0.1), Adam 1e-3 with cosine decay over its epochs or its CPU time budget, whichever
+  ends first.
 """
 
 
@@ -44,7 +46,8 @@ def _settings_md(s: dict) -> str:
             f"(apex frames kept)\n* k-fold: k = {s['folds']}; folds run: "
             f"{', '.join(f'{r}: first {n}' for r, n in s['max_folds'].items()) or 'all'}\n"
             f"* S2D-Dec training: {s['s2d_config']}; Neural3DMM: {s['n3dmm_config']}; DL atoms {s['dl_atoms']}, "
-            f"{s['dl_iter']} passes\n* one CPU thread per process (`torch.set_num_threads(1)`), a 2-core machine "
+            f"{s['dl_iter']} passes\n* each (split, method) result is cached (`training.s2d.result_cache`), so a rerun "
+            f"only fits what it has not measured\n* one CPU thread per process (`torch.set_num_threads(1)`), a 2-core machine "
             f"shared with other jobs\n")
 
 

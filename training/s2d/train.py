@@ -4,7 +4,8 @@ Library: :func:`train_s2d` (``FaceData`` or :class:`S2DArrays` + :class:`TrainCo
 path), :func:`prepare_arrays`, :func:`predict`. CLI::
 
     python -m training.s2d.train --data X.npz --out DIR [--epochs 50 --batch 16 --lr 1e-3 --seed 0
-        --frame-step 1 --val-fraction 0.1 --val-split subject --loss dr+wpr --resume --max-minutes M]
+        --frame-step 1 --val-fraction 0.1 --val-split subject --loss dr+wpr --schedule constant|cosine
+        --resume --max-minutes M]
 
 Adam, lr 1e-3, batch 16 (paper). The input of a frame is ``frame - neutral`` at the landmarks, the
 target ``frame - neutral`` everywhere (neutral = the frame's subject's neutral). The validation split
@@ -52,7 +53,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     val_split: str = "subject"  # "subject" or "random"
     loss: str = "dr+wpr"  # "dr", "dr+pr", "dr+wpr"
-    schedule: str = "constant"  # learning rate: "constant" (paper) or "cosine" (to lr / 100 at the last epoch)
+    schedule: str = "constant"  # learning rate: "constant" (paper) or "cosine" (to lr / 100 at the end)
     beta1: float = 1.0
     beta2: float = 0.1
     channels: tuple[int, ...] = (128, 64, 32, 32, 16)
@@ -153,12 +154,16 @@ def _scale(a: np.ndarray) -> float:
     return s if np.isfinite(s) and s > 1e-8 else 1.0
 
 
-def learning_rate(cfg: TrainConfig, epoch: float) -> float:
-    """The learning rate at a (fractional) epoch: constant, or cosine from ``lr`` to ``lr / 100``."""
+def learning_rate(cfg: TrainConfig, epoch: float, minutes: float = 0.0) -> float:
+    """The learning rate at a (fractional) epoch after ``minutes`` of training: constant, or a cosine from
+    ``lr`` to ``lr / 100`` over the epochs or the ``max_minutes`` budget, whichever ends first."""
     if cfg.schedule == "constant":
         return cfg.lr
     if cfg.schedule == "cosine":
-        t = min(max(epoch / max(cfg.epochs, 1), 0.0), 1.0)
+        t = epoch / max(cfg.epochs, 1)
+        if cfg.max_minutes:
+            t = max(t, minutes / cfg.max_minutes)
+        t = min(max(t, 0.0), 1.0)
         return cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * t)))
     raise ValueError(f"schedule must be 'constant' or 'cosine', got {cfg.schedule!r}")
 
@@ -225,7 +230,7 @@ def train_s2d(data: FaceData | S2DArrays, config: TrainConfig | None = None) -> 
             it = tqdm(loader, desc=f"epoch {epoch}", leave=False, file=sys.stderr)
         for i, (xb, yb) in enumerate(it):
             for group in opt.param_groups:
-                group["lr"] = learning_rate(cfg, epoch + i / max(len(loader), 1))
+                group["lr"] = learning_rate(cfg, epoch + i / max(len(loader), 1), (time.time() - t_start) / 60)
             opt.zero_grad(set_to_none=True)
             loss, parts = loss_fn(net(xb), yb)
             loss.backward()
