@@ -1,13 +1,14 @@
 """Train the default models on our procedural face and export them into ``models/``.
 
-    python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 15]
-        [--s2d-frame-step 4] [--gan-iters 2200] [--threads 1] [--reuse] [--quick]
+    python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 25]
+        [--s2d-schedule cosine] [--s2d-frame-step 4] [--gan-iters 2200] [--threads 1] [--reuse] [--quick]
 
 The one documented way to produce what ships (only our own procedural face feeds it):
 
 1. ``training.data.synth.presets.cached_preset('coma-like', 'ours', seed)``: the synthetic CoMA-like
    4D data set on the procedural rig (``training/data/procedural``), cached in ``$FACEMOTION_CACHE``;
-2. S2D-Dec: ``training.s2d.train.train_s2d`` on its frames;
+2. S2D-Dec: ``training.s2d.train.train_s2d`` on its frames (cosine learning-rate decay over the epochs or
+   the time budget, whichever ends first: it beat the paper's constant rate in the evaluation's Table 4);
 3. Motion3DGAN: ``training.data.augment.augment`` (real + geodesic-augmented transitions), then
    ``training.gan.train.train``;
 4. export (``export.export_decoder`` / ``export.export_generator``), ``face.ply`` (the decoder's template
@@ -49,11 +50,11 @@ def _cache() -> Path:
 
 
 def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int, seed: int, threads: int,
-                  command: str) -> Path:
+                  command: str, schedule: str = "cosine") -> Path:
     from training.s2d.train import TrainConfig, train_s2d
 
     cfg = TrainConfig(out=str(work / "s2d"), epochs=epochs, seed=seed, threads=threads, max_minutes=minutes,
-                      frame_step=frame_step, train_command=command)
+                      frame_step=frame_step, schedule=schedule, train_command=command)
     return train_s2d(data, cfg)
 
 
@@ -110,7 +111,7 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
-          rig: str = RIG) -> dict:
+          rig: str = RIG, s2d_schedule: str = "cosine") -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
@@ -127,7 +128,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     print(f"[2/5] S2D-Dec: {len(data.takes)} takes, {data.num_vertices} vertices", file=sys.stderr)
     s2d = work / "s2d" / "best.pt"
     if not (reuse and s2d.is_file()):
-        s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command)
+        s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command, s2d_schedule)
     t_s2d = time.time()
     print("[3/5] Motion3DGAN", file=sys.stderr)
     gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse)
@@ -170,12 +171,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="'ours' (the shipped default), 'ict', or an ARKit-style rig folder; not 'ours' needs --out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--s2d-epochs", type=int, default=30)
-    ap.add_argument("--s2d-minutes", type=float, default=15.0, help="stop S2D training after this many minutes")
+    ap.add_argument("--s2d-minutes", type=float, default=25.0, help="stop S2D training after this many minutes")
+    ap.add_argument("--s2d-schedule", choices=("constant", "cosine"), default="cosine",
+                    help="S2D learning rate: cosine decay (default) or the paper's constant 1e-3")
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
     ap.add_argument("--gan-iters", type=int, default=2200)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--reuse", action="store_true",
-                    help="re-export the checkpoints already in --work instead of training again")
+                    help="re-export the checkpoints already in --work (train only those missing)")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     args = ap.parse_args(argv)
     command = "python -m export.build_default_models " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
@@ -191,7 +194,7 @@ def main(argv: list[str] | None = None) -> None:
         report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
                        args.gan_iters, args.threads, command,
                        REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
-                       args.reuse, rig=args.rig)
+                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

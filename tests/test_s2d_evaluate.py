@@ -41,7 +41,8 @@ def test_quick_toy_run_writes_tables_figures_and_json(tmp_path):
         for v in table.values():
             assert np.isfinite(v["mean_mm"]) and v["mean_mm"] > 0 and v["std_mm"] > 0 and v["frames"] > 0
     assert set(res["ours"]["ablation"]) == {"L_dr only", "L_dr + L_pr (no weights)", "L_dr + L_pr (weighted)",
-                                            "L_dr + L_pr (weighted), constant lr (paper)"}
+                                            "L_dr + L_pr (weighted), constant lr (paper)",
+                                            "L_dr + L_pr (weighted), 3x the epochs"}
     md = (tmp_path / "s2d.md").read_text()
     assert "Table 1" in md and "Table 3" in md and "Table 4" in md and "python -m training.s2d.evaluate" in md
     for kind in ("cumulative", "heatmap"):
@@ -72,8 +73,13 @@ def test_results_are_cached_per_split_and_method_and_keyed_by_settings():
     assert info2["first"]["PCA"].total == info1["first"]["PCA"].total
     run_splits(splits[:1], facs, "t", {"PCA": {"k": 5}})  # other settings: fitted again
     assert len(fits) == 4
-    run_splits(splits[:1], facs, "t", {"PCA": {"k": 4}}, keep={})  # models wanted: no cache
-    assert len(fits) == 5
+    from training.s2d.frames import frame_set
+
+    extra = {"other": frame_set(splits[2].test)}  # an extra test set: its own cache entry, scored once
+    _, info3 = run_splits(splits[:1], facs, "t", {"PCA": {"k": 4}}, also=extra)
+    assert len(fits) == 5 and info3["also"]["other"]["PCA"].frames == len(extra["other"])
+    _, info4 = run_splits(splits[:1], facs, "t", {"PCA": {"k": 4}}, also=extra)
+    assert len(fits) == 5 and info4["also"]["other"]["PCA"].total == info3["also"]["other"]["PCA"].total
 
 
 def _procedural_rig():

@@ -5,7 +5,9 @@
 For each rig: expression- and identity-independent k-fold cross-validation on ``coma-like``; a
 2-expression and a 10-identity hold-out on ``emotions``; on one rig (the first) the cross-set test
 (train on coma-like, test on emotions, and back), the transfer of a talking track to unseen subjects
-(models trained on all of coma-like) and the loss ablation (Table 4, on expression fold 1). Methods:
+(models trained on all of coma-like) and the loss ablation (Table 4, on expression fold 1, with two
+more rows: the paper's constant learning rate, and 3x the epochs, which shows whether S2D-Dec is
+training-limited). S2D-Dec trains a fixed number of epochs (deterministic). Methods:
 S2D-Dec, PCA-38, PCA-220, DL-3DMM, Neural3DMM (see :mod:`training.s2d.methods`). Errors: mean ± std of
 the per-vertex Euclidean error in mm over all test frames x vertices, pooled over folds.
 Writes ``<out>/s2d.md``, ``<out>/results/s2d.json`` (``{rig: {protocol: {method: {mean_mm, std_mm}}}}``)
@@ -94,22 +96,24 @@ def load_sets(rig: str, s: Settings) -> tuple[FaceData, FaceData]:
 
 
 def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict | None = None,
-               keep: dict | None = None) -> tuple[dict[str, ErrorStats], dict]:
-    """Pooled errors of each method over the splits; ``info`` holds fold names, timings, fit details
-    and (``first``) each method's errors on the first split alone.
+               also: dict | None = None) -> tuple[dict[str, ErrorStats], dict]:
+    """Pooled errors of each method over the splits; ``info`` holds fold names, timings, fit details,
+    (``first``) each method's errors on the first split alone and (``also``) its errors on the extra
+    test sets ``also`` ({name: FrameSet}) of the models fitted on the first split.
 
     With ``configs`` ({method: its settings}) each (split, method) result is cached on disk
     (:mod:`training.s2d.result_cache`), so a repeated or extended run (more folds) skips what it has
-    already measured. ``keep`` (the fitted models are wanted) disables the cache."""
+    already measured."""
     from . import result_cache
 
     pooled: dict[str, ErrorStats] = {}
-    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}, "cached": 0}
+    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}, "cached": 0, "also": {}}
     for i, sp in enumerate(splits):
         fs = frame_set(sp.test)
         n_train = sum(len(t.vertices) for t in sp.train.takes)
         info["splits"].append(f"{sp.name}: {n_train} train / {len(fs)} test frames")
-        data_key = result_cache.split_digest(sp.train, sp.test) if configs is not None and keep is None else None
+        extra = (also or {}) if i == 0 else {}
+        data_key = None if configs is None else result_cache.split_digest(sp.train, sp.test, extra)
         for name, make in factories.items():
             key = None if data_key is None else result_cache.key(data_key, name, configs.get(name, {}))
             hit = None if key is None else result_cache.load(key)
@@ -123,11 +127,10 @@ def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict
                        if getattr(method, k, None) is not None}
                 if getattr(method, "log_", ""):
                     det["epochs"] = sum(1 for ln in method.log_.splitlines() if ln.startswith("epoch"))
-                hit = {"stats": st, "details": det, "seconds": time.time() - t0, "fit_seconds": fit_s}
+                hit = {"stats": st, "details": det, "seconds": time.time() - t0, "fit_seconds": fit_s,
+                       "also": {k: evaluate_method(method, v) for k, v in extra.items()}}
                 if key is not None:
                     result_cache.save(key, hit)
-                if keep is not None:
-                    keep[name] = method
             else:
                 info["cached"] += 1
             st = hit["stats"]
@@ -136,6 +139,8 @@ def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict
                 info["first"][name] = st
             info["seconds"][name] = info["seconds"].get(name, 0.0) + hit["seconds"]
             info["details"].setdefault(name, []).append(hit["details"])
+            for k, v in hit.get("also", {}).items():
+                info["also"].setdefault(k, {})[name] = v
             _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm "
                  f"(fit {hit['fit_seconds']:.0f} s{', from the cache' if was_cached else ''})")
     return pooled, info
@@ -166,8 +171,8 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
                     f"{coma.num_vertices} vertices")
     extras = rig == (s.extras_rig or s.rigs[0])
 
-    def run(proto: str, splits: list[P.Split], figures: bool = False, keep: dict | None = None) -> None:
-        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", configs, keep=keep)
+    def run(proto: str, splits: list[P.Split], figures: bool = False, also: dict | None = None) -> None:
+        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", configs, also=also)
         res[proto] = {m: st.summary() for m, st in stats[proto].items()}
         write_outputs(state, s, out, figures=figures)
 
@@ -175,10 +180,10 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
     run("expression", P.expression_folds(coma, s.folds)[:nf], figures=True)
     run("identity", P.identity_folds(coma, s.folds)[:nf], figures=True)
     if extras:
-        trained: dict = {}
-        run("cross", [P.Split("train coma-like, test emotions", coma, emo)], keep=trained)
-        _transfer(rig, s, trained, res, stats, info)
-        del trained
+        talk = _talking_set(rig, s)
+        run("cross", [P.Split("train coma-like, test emotions", coma, emo)], also=talk and {"transfer": talk[0]})
+        if talk:
+            _transfer(rig, talk[1], info["cross"].pop("also")["transfer"], res, stats, info)
         _ablation(rig, s, coma, res, stats, info)
         write_outputs(state, s, out, figures=False)
     run("expression_holdout", [P.expression_holdout(emo, 2, s.seed)])
@@ -189,19 +194,25 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
     write_outputs(state, s, out)
 
 
-def _transfer(rig: str, s: Settings, trained: dict, res: dict, stats: dict, info: dict) -> None:
+def _talking_set(rig: str, s: Settings):
+    """(the transfer test's FrameSet, its description), or None on toy data."""
     from training.data.synth.presets import get_rig
 
     from .talking import transfer_set
 
     if s.data == "toy":
-        return
+        return None
     targets = tuple(range(901, 901 + s.transfer_targets))
     fs = transfer_set(get_rig(rig), source=900, targets=targets, seed=s.seed, frames=60 if s.quick else 120)
-    stats["transfer"] = {name: evaluate_method(m, fs) for name, m in trained.items()}
+    return fs, (f"talking track of synthetic subject 900 -> subjects {targets[0]}-{targets[-1]} ({len(fs)} frames),"
+                " models trained on all of coma-like")
+
+
+def _transfer(rig: str, what: str, errors: dict, res: dict, stats: dict, info: dict) -> None:
+    """Table 2 from the cross protocol's models (trained on all of coma-like) scored on the talking set."""
+    stats["transfer"] = errors
     res["transfer"] = {m: st.summary() for m, st in stats["transfer"].items()}
-    info["transfer"] = {"splits": [f"talking track of synthetic subject 900 -> subjects {targets[0]}-{targets[-1]}"
-                                   f" ({len(fs)} frames), models trained on all of coma-like"]}
+    info["transfer"] = {"splits": [what]}
     for name, st in stats["transfer"].items():
         _log(f"{rig}/transfer | {name}: {st.mean:.3f} ± {st.std:.3f} mm")
 
@@ -216,6 +227,7 @@ def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, inf
     configs = {names[mode]: {**s.s2d_config, "loss": mode} for mode in ("dr", "dr+pr")}
     if s.s2d_config.get("schedule", "constant") != "constant":  # what the learning-rate decay brings
         configs[CONSTANT_LR] = {**s.s2d_config, "schedule": "constant"}
+    configs[LONGER] = {**s.s2d_config, "epochs": 3 * s.s2d_config.get("epochs", 12)}  # is it training-limited?
     facs = {name: (lambda name=name: S2DMethod(name, **configs[name])) for name in configs}
     stats["ablation"], info["ablation"] = run_splits([split], facs, f"{rig}/ablation", configs)
     # the weighted-L_pr model is S2D-Dec of expression fold 1 (same split and settings), not retrained
@@ -227,6 +239,7 @@ def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, inf
 
 
 CONSTANT_LR = "L_dr + L_pr (weighted), constant lr (paper)"
+LONGER = "L_dr + L_pr (weighted), 3x the epochs"
 
 
 def _parallel(argv: list[str], rigs: tuple[str, ...], jobs: int, state: dict, s: Settings, out: Path) -> int:

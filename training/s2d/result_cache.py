@@ -36,12 +36,17 @@ def _update(h, data: FaceData) -> None:
         h.update(data.neutrals[k].tobytes())
 
 
-def split_digest(train: FaceData, test: FaceData) -> str:
-    """A digest of everything a method sees (train) and is scored on (test)."""
+def split_digest(train: FaceData, test: FaceData, also: dict | None = None) -> str:
+    """A digest of everything a method sees (train) and is scored on (test, and the extra FrameSets
+    ``also``)."""
     h = hashlib.sha256()
     _update(h, train)
     h.update(b"|test|")
     _update(h, test)
+    for name, fs in sorted((also or {}).items()):
+        h.update(f"|also|{name}|".encode())
+        h.update(fs.landmark.tobytes())
+        h.update(fs.dense.tobytes())
     return h.hexdigest()
 
 
