@@ -42,7 +42,10 @@ def test_quick_toy_run_writes_tables_figures_and_json(tmp_path):
             assert np.isfinite(v["mean_mm"]) and v["mean_mm"] > 0 and v["std_mm"] > 0 and v["frames"] > 0
     assert set(res["ours"]["ablation"]) == {"L_dr only", "L_dr + L_pr (no weights)", "L_dr + L_pr (weighted)",
                                             "L_dr + L_pr (weighted), constant lr (paper)",
-                                            "L_dr + L_pr (weighted), 3x the epochs"}
+                                            "L_dr + L_pr (weighted), 3x the epochs"} | {
+        f"{m} (same fold, for reference)" for m in ("PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM")}
+    assert res["ours"]["ablation"]["PCA-38 (same fold, for reference)"]["frames"] == \
+        res["ours"]["ablation"]["L_dr only"]["frames"]
     md = (tmp_path / "s2d.md").read_text()
     assert "Table 1" in md and "Table 3" in md and "Table 4" in md and "python -m training.s2d.evaluate" in md
     for kind in ("cumulative", "heatmap"):

@@ -191,6 +191,10 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
     if extras:
         run("cross_reverse", [P.Split("train emotions, test coma-like", emo, coma)])
     info["seconds"] = time.time() - t_rig
+    parts = [v for v in info.values() if isinstance(v, dict) and isinstance(v.get("seconds"), dict)]
+    info["compute_seconds"] = sum(sum(v["seconds"].values()) for v in parts)  # as measured, cached or not
+    info["cached_results"] = sum(v.get("cached", 0) for v in parts)
+    info["results"] = sum(len(v["details"].get(m, [])) for v in parts for m in v["details"])
     write_outputs(state, s, out)
 
 
@@ -231,11 +235,15 @@ def _ablation(rig: str, s: Settings, coma: FaceData, res: dict, stats: dict, inf
     facs = {name: (lambda name=name: S2DMethod(name, **configs[name])) for name in configs}
     stats["ablation"], info["ablation"] = run_splits([split], facs, f"{rig}/ablation", configs)
     # the weighted-L_pr model is S2D-Dec of expression fold 1 (same split and settings), not retrained
-    first = info.get("expression", {}).get("first", {}).get("S2D-Dec")
-    if first is not None:
-        stats["ablation"][names["dr+wpr"]] = first
+    first = info.get("expression", {}).get("first", {})
+    if "S2D-Dec" in first:
+        stats["ablation"][names["dr+wpr"]] = first["S2D-Dec"]
+    for method, st in first.items():  # the other methods on the same fold, for scale
+        if method != "S2D-Dec":
+            stats["ablation"][f"{method} (same fold, for reference)"] = st
     res["ablation"] = {m: st.summary() for m, st in stats["ablation"].items()}
-    info["ablation"]["splits"].append("L_dr + L_pr (weighted) = S2D-Dec of that fold in the expression protocol")
+    info["ablation"]["splits"].append("L_dr + L_pr (weighted) = S2D-Dec of that fold in the expression protocol; "
+                                      "the reference rows are the other methods on that fold")
 
 
 CONSTANT_LR = "L_dr + L_pr (weighted), constant lr (paper)"

@@ -89,7 +89,11 @@ def render_markdown(st: dict, rigs: list[str], figures: dict, settings) -> str:
     parts.append(_settings_md(s))
     for rig in rigs:
         if info.get(rig, {}).get("seconds"):
-            parts.append(f"* rig `{rig}`: {info[rig]['data']}; wall time {info[rig]['seconds'] / 60:.1f} min\n")
+            i = info[rig]
+            spent = (f"fit + test time of its {i['results']} results {i['compute_seconds'] / 60:.1f} min "
+                     f"({i['cached_results']} of them from the cache of earlier runs); wall time of this run "
+                     if "compute_seconds" in i else "wall time ")
+            parts.append(f"* rig `{rig}`: {i['data']}; {spent}{i['seconds'] / 60:.1f} min\n")
         elif info.get(rig, {}).get("data"):
             parts.append(f"* rig `{rig}`: {info[rig]['data']} (**still running / incomplete**: protocols "
                          f"finished: {', '.join(res[rig]) or 'none'})\n")
