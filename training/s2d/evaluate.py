@@ -138,7 +138,7 @@ def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict
             if i == 0:
                 info["first"][name] = st
             info["seconds"][name] = info["seconds"].get(name, 0.0) + hit["seconds"]
-            info["details"].setdefault(name, []).append(hit["details"])
+            info["details"].setdefault(name, []).append({**hit["details"], "mm": round(st.mean, 3)})  # per split
             for k, v in hit.get("also", {}).items():
                 info["also"].setdefault(k, {})[name] = v
             _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm "
