@@ -31,8 +31,9 @@ FORMAT_VERSION = 1
 
 
 @dataclass
-class Transitions:
-    """M landmark transitions over a label set (see the module docstring for every field)."""
+class TransitionFields:
+    """The per-motion arrays every transition container holds (see the module docstring): this file
+    format's :class:`Transitions` and the GAN's float64 view (:class:`training.gan.data.TransitionSet`)."""
 
     labels: list[str]
     start: np.ndarray
@@ -43,6 +44,15 @@ class Transitions:
     subject: np.ndarray
     origin: np.ndarray
     prototypes: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+
+@dataclass
+class Transitions(TransitionFields):
+    """M landmark transitions over a label set (see the module docstring for every field)."""
+
     neutral: dict[str, np.ndarray] = field(default_factory=dict)
     centre: dict[str, np.ndarray] = field(default_factory=dict)
     scale: dict[str, float] = field(default_factory=dict)
@@ -64,9 +74,6 @@ class Transitions:
             raise InputError(f"tracks {self.tracks.shape} and unit SRVFs {self.unit.shape} disagree in frames")
         if self.labels and self.labels[0] != "neutral":
             raise InputError(f"labels must start with 'neutral', got {self.labels[:3]}")
-
-    def __len__(self) -> int:
-        return len(self.start)
 
     def counts(self) -> dict[tuple[str, str], int]:
         """Number of transitions per (start label, end label)."""

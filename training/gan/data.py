@@ -20,25 +20,18 @@ from facemotion_runtime import errors
 from facemotion_runtime.normalise import normalise
 from facemotion_runtime.srvf import srvf, to_unit
 
+from training.data.transitions import TransitionFields, Transitions
+
 
 @dataclass
-class TransitionSet:
-    labels: list[str]
-    start: np.ndarray
-    end: np.ndarray
-    tracks: np.ndarray
-    unit: np.ndarray
-    amplitude: np.ndarray
-    subject: np.ndarray
-    origin: np.ndarray
-    prototypes: np.ndarray
+class TransitionSet(TransitionFields):
+    """The fields of :class:`~training.data.transitions.Transitions` as float64 arrays, with the subjects'
+    neutrals stacked (S, 68, 3) and one mean ``neutral_scale_mm``."""
+
     neutral_scale_mm: float = 1.0
     subjects: list[str] = field(default_factory=list)
     neutrals: np.ndarray | None = None
     source: str = ""
-
-    def __len__(self) -> int:
-        return len(self.start)
 
     def subset(self, mask: np.ndarray) -> TransitionSet:
         m = np.asarray(mask)
@@ -74,8 +67,6 @@ def load_transitions(src, source: str = "") -> TransitionSet:
         with np.load(src, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         if "format_version" in arrays:  # the augmentation's Transitions file
-            from training.data.transitions import Transitions
-
             return load_transitions(Transitions.load(src), source=str(src))
         return load_transitions(arrays, source=str(src))
     missing = [k for k in _KEYS if _get(src, k) is None]

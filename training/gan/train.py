@@ -32,6 +32,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from facemotion_runtime import errors, sphere
+from facemotion_runtime._atomic import atomic_path
 from tqdm import tqdm
 
 from . import sphere_torch as st
@@ -167,9 +168,8 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             return
         ck = dict(meta, generator=G.state_dict(), critic=D.state_dict(), opt_g=opt_g.state_dict(),
                   opt_d=opt_d.state_dict(), iteration=it, history=history, wall_time_s=wall, rng=rngs)
-        tmp = out / (name + ".tmp")
-        torch.save(ck, tmp)
-        os.replace(tmp, out / name)
+        with atomic_path(out / name) as tmp:
+            torch.save(ck, tmp)
 
     log = open(out / "train.log", "a") if rank == 0 else None
     run0 = time.perf_counter()

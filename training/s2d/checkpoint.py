@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import ModelError
 
 from .decoder import S2DDecoder
@@ -42,10 +43,8 @@ def hierarchy_from_tensors(d: dict) -> Hierarchy:
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Atomically write ``payload`` (see the module docstring) with the format tag added."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    torch.save({"format": FORMAT, **payload}, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, **payload}, tmp)
     return path
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import MeshError
 from facemotion_runtime.mesh_io import faces_hash
 
@@ -194,8 +195,6 @@ def build_hierarchy(vertices: np.ndarray, faces: np.ndarray, levels: int = 4, fa
             pass  # unreadable cache entry: rebuild it
     h = _build(vertices, faces, levels, factor, spiral_length, dilation)
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, **h.to_arrays())
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **h.to_arrays())
     return h

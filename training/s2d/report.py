@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from facemotion_runtime._atomic import atomic_path
 
 from .metrics import ErrorStats
 
@@ -134,11 +135,8 @@ def save_rig_states(state: dict) -> None:
         part = {k: {rig: state[k].get(rig)} for k in ("results", "stats", "info", "mesh")}
         part["settings"], part["fingerprint"] = state["settings"], fp
         path = state_dir() / f"state_{rig}.pkl"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
             pickle.dump(part, f)
-        os.replace(tmp, path)
 
 
 def merged_state(state: dict, rigs: tuple[str, ...] = ("ours", "ict")) -> dict:
@@ -163,10 +161,8 @@ def merged_state(state: dict, rigs: tuple[str, ...] = ("ours", "ict")) -> dict:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def write_outputs(state: dict, settings, out: str | os.PathLike, figures: bool = True) -> None:
