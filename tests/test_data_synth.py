@@ -189,6 +189,19 @@ def test_presets_cache_and_save(rig, tmp_path, monkeypatch):
     np.testing.assert_array_equal(direct.takes[7].vertices, a.takes[7].vertices)
 
 
+def test_concurrent_saves_of_one_file_do_not_collide(coma, tmp_path):
+    """Parallel evaluation processes write the same cache file: each writer needs its own temporary."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    path = tmp_path / "shared.npz"
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(lambda _: coma.save(path), range(16)))  # a fixed temporary name fails here
+    back = FaceData.load(path)
+    assert len(back.takes) == len(coma.takes)
+    np.testing.assert_array_equal(back.takes[-1].vertices, coma.takes[-1].vertices)
+    assert [p.name for p in tmp_path.iterdir()] == ["shared.npz"]  # no temporaries left behind
+
+
 def test_coma_layout_round_trip(rig, tmp_path):
     data = synthesise(rig, 2, ["neutral", "eyebrow"], seed=0, frame_step=10, progress=False)
     root = write_coma_layout(data, tmp_path / "coma", progress=False)
