@@ -59,7 +59,7 @@ def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int
 
 
 def train_generator(data, work: Path, iters: int, seed: int, threads: int, command: str,
-                    reuse: bool = False) -> tuple[Path, object]:
+                    reuse: bool = False, preset: str = PRESET) -> tuple[Path, object]:
     from training.data.augment import augment
     from training.data.synth.presets import get_preset
     from training.data.transitions import Transitions
@@ -68,7 +68,7 @@ def train_generator(data, work: Path, iters: int, seed: int, threads: int, comma
     torch.set_num_threads(threads)
     if reuse and (work / "gan" / "final.pt").is_file() and (work / "transitions.npz").is_file():
         return work / "gan" / "final.pt", Transitions.load(work / "transitions.npz")
-    trans = augment(data, get_preset(PRESET).labels, seed=seed)
+    trans = augment(data, get_preset(preset).labels, seed=seed)
     trans_path = trans.save(work / "transitions.npz")
     # lr 5e-4, batch 64: the settings docs/gan.md evaluates (the paper's 1e-4 / 128 needs far more iterations
     # than a 2-core CPU gives in reasonable time; see docs/gan.md)
@@ -111,7 +111,7 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
-          rig: str = RIG, s2d_schedule: str = "cosine") -> dict:
+          rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
@@ -123,15 +123,15 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     torch.set_num_threads(threads)
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[1/5] data: {PRESET} on rig '{rig}' (seed {seed})", file=sys.stderr)
-    data = cached_preset(PRESET, rig, seed=seed)
+    print(f"[1/5] data: {preset} on rig '{rig}' (seed {seed})", file=sys.stderr)
+    data = cached_preset(preset, rig, seed=seed)
     print(f"[2/5] S2D-Dec: {len(data.takes)} takes, {data.num_vertices} vertices", file=sys.stderr)
     s2d = work / "s2d" / "best.pt"
     if not (reuse and s2d.is_file()):
         s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command, s2d_schedule)
     t_s2d = time.time()
     print("[3/5] Motion3DGAN", file=sys.stderr)
-    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse)
+    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
     t_gan = time.time()
     print(f"[4/5] export into {out}", file=sys.stderr)
     export_decoder_checkpoint(s2d, out / DECODER_FILE, face=out / FACE_FILE)
@@ -147,7 +147,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     seq = fm.generate(["neutral", fm.labels[1], fm.labels[3]], seed=0)
     sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
     report = {
-        "command": command, "reused_checkpoints": reuse, "preset": PRESET, "rig": str(rig), "seed": seed,
+        "command": command, "reused_checkpoints": reuse, "preset": preset, "rig": str(rig), "seed": seed,
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
@@ -169,6 +169,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--work", type=Path, default=None, help="checkpoints (default $FACEMOTION_CACHE/default-models)")
     ap.add_argument("--rig", default=RIG,
                     help="'ours' (the shipped default), 'ict', or an ARKit-style rig folder; not 'ours' needs --out")
+    ap.add_argument("--preset", default=PRESET, help="synthetic data set (training.data.synth.presets)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--s2d-epochs", type=int, default=30)
     ap.add_argument("--s2d-minutes", type=float, default=25.0, help="stop S2D training after this many minutes")
@@ -186,6 +187,8 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit("build_default_models: models/ ships only models of our procedural face; "
                  f"give --out DIR for rig {args.rig!r}")
     rig_tag = "" if args.rig == RIG else "-" + "".join(c if c.isalnum() else "_" for c in str(args.rig))[-40:]
+    if args.preset != PRESET:
+        rig_tag += "-" + args.preset
     work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}{rig_tag}")
     if args.quick:
         out = args.out if args.out != REPO / "models" else work / "models"
@@ -194,7 +197,7 @@ def main(argv: list[str] | None = None) -> None:
         report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
                        args.gan_iters, args.threads, command,
                        REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
-                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule)
+                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

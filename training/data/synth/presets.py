@@ -1,4 +1,5 @@
-"""Named synthetic data sets: ``coma-like`` (12 subjects x 13 CoMA labels) and ``emotions`` (50 x 7).
+"""Named synthetic data sets: ``coma-like`` (12 subjects x 13 CoMA labels), ``emotions`` (50 x 7) and
+``coma-emotions`` (12 x 19: the CoMA labels and the six basic emotions, what the default bundle knows).
 
 Each builds on rig ``"ours"`` (the procedural face, :func:`training.data.procedural.make_rig`) or
 ``"ict"`` (ICT-FaceKit, :func:`training.data.rig_files.load_ict_rig`), or on any :class:`Rig` given.
@@ -39,6 +40,8 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "coma-like": Preset("coma-like", 12, COMA_LABELS, COMA_RECIPES),
     "emotions": Preset("emotions", 50, EMOTION_LABELS, EMOTION_RECIPES),
+    "coma-emotions": Preset("coma-emotions", 12, COMA_LABELS + EMOTION_LABELS[1:],
+                            {**COMA_RECIPES, **EMOTION_RECIPES}),
 }
 RIGS = ("ours", "ict")
 
