@@ -4,7 +4,7 @@ Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``disp
 (B, N, 3) mm; spiral neighbourhoods and up-sampling are Gathers on constant index tensors.
 
 A checkpoint is exported as :class:`export.fast_graph.FastS2D` (the same function as the trained
-``S2DDecoder``, reordered for onnxruntime: ~1.5x faster, see docs/performance.md) and checked against the
+``S2DDecoder``, reordered for onnxruntime; its speed is measured in docs/performance.md) and checked against the
 torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--plain-graph`` exports the module as is.
 
     python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--plain-graph]
@@ -27,7 +27,6 @@ from .onnx_export import export_onnx, max_abs_errors
 INPUTS = ("landmark_displacement",)
 OUTPUTS = ("displacement",)
 PARITY_MM = 1e-4
-FAST_OPTIONS: dict = {}  # FastS2D's defaults are the measured best (docs/performance.md)
 
 
 def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
@@ -70,7 +69,7 @@ def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.Path
     if topo != faces_hash(faces, n):
         raise ValueError(f"checkpoint topology_hash {topo} does not match its faces ({faces_hash(faces, n)})")
     landmarks = np.asarray(ckpt["landmarks"], dtype=np.int64)
-    graph = FastS2D(module, **FAST_OPTIONS).eval() if fast else module
+    graph = FastS2D(module).eval() if fast else module
     out = export_decoder(graph, path, num_vertices=n, topology_hash=topo,
                          landmarks=landmarks,
                          training_data=str(ckpt.get("data_source", "")),

@@ -34,8 +34,7 @@ def decoder(toy):
     return toy[0]
 
 
-OPTIONS = [{}, {"vertex_major": False}, {"sum_mode": "auto"}, {"sum_mode": "matmul"},
-           {"linear_first": "all"}, {"linear_first": "none"}, {"fuse_up": True}, {"one_matmul": True}, {"sum_op": True}, {"fuse_up": "last"}]
+OPTIONS = [{}, {"fuse_up": True}, {"fuse_up": "last"}]
 
 
 @pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default")

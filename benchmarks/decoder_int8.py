@@ -1,6 +1,6 @@
 """Measure a dynamic-int8 (and fp16) variant of the decoder against fp32 on this CPU.
 
-    python -m export.measure_int8 [--models models] [--batch 64] [--repeats 20] [--threads 1]
+    python -m benchmarks.decoder_int8 [--models models] [--batch 64] [--repeats 20] [--threads 1]
 
 Quantises ``decoder.onnx`` with ``onnxruntime.quantization.quantize_dynamic`` (int8 weights, MatMul/Gemm),
 converts a copy to fp16 (``onnxconverter_common`` if installed), times ``--repeats`` runs of a

@@ -5,7 +5,7 @@ exported plain and as FastS2D -- and times ``FaceMotion.generate([a, b])`` (one 
 thread) for (graph, decode chunk) pairs interleaved per repeat, plus the generator's own share. With
 ``--rss`` it also reports peak RSS (VmHWM) of fresh processes generating ``--rss-frames`` frames.
 
-    python -m export.runtime_bench CHECKPOINT.pt [--models models] [--repeats 15] [--rss] [--other CKPT2]
+    python -m benchmarks.decoder_graphs_api CHECKPOINT.pt [--models models] [--repeats 15] [--rss] [--other CKPT2]
 
 ``--other`` adds a second checkpoint (e.g. a smaller decoder on the same face) as FastS2D, named "other".
 """
@@ -23,8 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from .export_decoder import export_decoder_checkpoint
-from .manifest import write_manifest
+from export.export_decoder import export_decoder_checkpoint
+from export.manifest import write_manifest
 
 PAIRS = (("plain", 64), ("plain", 4), ("fast", 64), ("fast", 8), ("fast", 4), ("fast", 2), ("fast", 1))
 LABELS = ["neutral", "high_smile"]

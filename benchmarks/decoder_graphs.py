@@ -4,7 +4,7 @@ Exports each graph into ``--out`` (a temp folder, never models/), checks it agai
 30-frame transition's decode at several frames-per-run chunks, interleaving the variants in every repeat
 (the machine is shared: read medians and ratios; CPU ms = process time, wall ms = perf_counter).
 
-    python -m export.fast_graph_bench CHECKPOINT.pt [--repeats 11] [--threads 1] [--out /tmp/fm_fast]
+    python -m benchmarks.decoder_graphs CHECKPOINT.pt [--repeats 11] [--threads 1] [--out /tmp/fm_fast]
 """
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .export_decoder import export_decoder
-from .fast_graph import FastS2D
-from .onnx_export import max_abs_errors
+from export.export_decoder import export_decoder
+from export.fast_graph import FastS2D
+from export.onnx_export import max_abs_errors
 
-VARIANTS = {"plain": None, "fast": {}, "fast_batch_major": {"vertex_major": False},
-            "fast_fuse_up": {"fuse_up": True}, "fast_fuse_up_last": {"fuse_up": "last"}}
+VARIANTS = {"plain": None, "fast": {}, "fast_fuse_up": {"fuse_up": True}, "fast_fuse_up_last": {"fuse_up": "last"}}
 CHUNKS = (1, 2, 4, 8, 30)
 
 
