@@ -24,16 +24,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from training.cache import cache_root
+
 REPO = Path(__file__).resolve().parents[1]
 ICT = REPO.parent / "shared" / "data" / "ict-face"
 STANDIN_CHANNELS = (64, 64, 32, 32, 16)  # coarsest -> finest level (stand-in decoder only)
-
-
-def cache_dir() -> Path:
-    root = Path(os.environ.get("FACEMOTION_CACHE") or Path.home() / ".cache" / "facemotion")
-    path = root / "bench"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 @dataclass
@@ -187,8 +182,8 @@ def decoder_pair(face: Face) -> ModelPair:
     cfg = json.dumps(getattr(module, "config", lambda: {})(), sort_keys=True)
     key = (f"decoder-{decoder_kind(module).split()[-1]}-{faces_hash(face.faces, face.num_vertices)}-"
            f"{hashlib.sha256(cfg.encode()).hexdigest()[:8]}")
-    path = cache_dir() / f"{key}.onnx"
-    weights = cache_dir() / f"{key}.pt"
+    path = cache_root("bench", create=True) / f"{key}.onnx"
+    weights = cache_root("bench", create=True) / f"{key}.pt"
     if path.is_file() and weights.is_file():
         module.load_state_dict(torch.load(weights, weights_only=True))
     else:
@@ -199,7 +194,7 @@ def decoder_pair(face: Face) -> ModelPair:
 
 def generator_pair(labels: list[str]) -> ModelPair:
     module = make_generator(len(labels))
-    path = cache_dir() / f"generator-{len(labels)}.onnx"
+    path = cache_root("bench", create=True) / f"generator-{len(labels)}.onnx"
     if not path.is_file():
         export_generator_onnx(module, labels, path)
     return ModelPair(module, path)
@@ -220,7 +215,7 @@ def make_bundle(name: str, face: Face, generator_onnx: Path, decoder_onnx: Path)
     from export.export_decoder import write_face
     from export.manifest import write_manifest
 
-    dest = cache_dir() / "bundles" / name
+    dest = cache_root("bench", create=True) / "bundles" / name
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(generator_onnx, dest / "generator.onnx")
     shutil.copyfile(decoder_onnx, dest / "decoder.onnx")
@@ -289,7 +284,7 @@ def fast_decoder_onnx(setup: Setup) -> Path | None:
     from export.fast_graph import FastS2D
 
     digest = hashlib.sha256(setup.decoder.onnx_path.read_bytes()).hexdigest()[:12]
-    path = cache_dir() / f"fast-decoder-{digest}.onnx"  # never next to a shipped model
+    path = cache_root("bench", create=True) / f"fast-decoder-{digest}.onnx"  # never next to a shipped model
     if not path.is_file():
         export_decoder_onnx(FastS2D(setup.decoder.torch_module).eval(), setup.face, path)
     return path
@@ -300,7 +295,7 @@ def trained_pairs(shipped: Path) -> tuple[ModelPair, ModelPair, str] | None:
     they are on this machine and match the shipped ONNX files (max |torch - onnxruntime| < 1e-3 mm)."""
     import onnxruntime as ort
 
-    work = cache_dir().parent / "default-models" / "seed0"
+    work = cache_root("default-models", "seed0")
     s2d_ckpt, gan_ckpt = work / "s2d" / "best.pt", work / "gan" / "final.pt"
     if not (s2d_ckpt.is_file() and gan_ckpt.is_file()):
         return None

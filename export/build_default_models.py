@@ -44,9 +44,9 @@ PRESET, RIG = "coma-like", "ours"
 
 
 def _cache() -> Path:
-    from training.data.rig_files import cache_dir
+    from training.cache import cache_root
 
-    return cache_dir() / "default-models"
+    return cache_root("default-models")
 
 
 def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int, seed: int, threads: int,

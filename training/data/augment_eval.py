@@ -156,12 +156,13 @@ def plot(aug: Transitions, truth: FaceData, path: Path, n: int = 3, per: int = 5
 
 def cached_synth(rig_name: str, n_subjects: int, labels: list[str], seed: int = 0) -> tuple[FaceData, FaceData]:
     """:func:`synth_landmark_data`, cached (landmarks only, a few MB) under ``<cache>/augment_eval/``."""
-    from .rig_files import cache_dir
+    from training.cache import cache_root
+
     from .synth.presets import SYNTH_VERSION, get_rig, rig_hash
 
     rig = get_rig(rig_name)
     key = f"{rig.name}-{rig_hash(rig)}-v{SYNTH_VERSION}-{n_subjects}-{len(labels)}-{zlib.crc32(' '.join(labels).encode())}-{seed}"
-    folder = cache_dir() / "augment_eval"
+    folder = cache_root("augment_eval", create=True)
     paths = folder / f"{key}-takes.npz", folder / f"{key}-truth.npz"
     if all(p.is_file() for p in paths):
         return FaceData.load(paths[0]), FaceData.load(paths[1])

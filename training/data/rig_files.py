@@ -9,7 +9,7 @@ Folder layout::
 
 Every OBJ must hold the neutral's vertices in the same order (the faces are assumed shared and are not
 re-read). Coordinates are converted to **millimetres** (units "mm", "cm" or "m", from ``units=`` or the
-landmark file). Parsed rigs are cached as ``.npz`` under :func:`cache_dir` keyed by the folder's file
+landmark file). Parsed rigs are cached as ``.npz`` under ``<cache>/rigs`` (:func:`training.cache.cache_root`) keyed by the folder's file
 names, sizes and modification times, so the ICT folder (153 OBJs, 11,248 vertices) loads in well under a
 second after the first time.
 """
@@ -26,6 +26,8 @@ from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import FaceMotionError
 from facemotion_runtime.mesh_io import read_mesh
 
+from training.cache import cache_root
+
 from .rig import Rig
 
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -39,13 +41,6 @@ class RigError(FaceMotionError):
 def repo_root() -> Path:
     """The repository root (the folder holding ``training/``)."""
     return Path(__file__).resolve().parents[2]
-
-
-def cache_dir() -> Path:
-    """``$FACEMOTION_CACHE`` or ``~/.cache/facemotion`` (created on demand)."""
-    root = Path(os.environ.get("FACEMOTION_CACHE") or Path.home() / ".cache" / "facemotion")
-    root.mkdir(parents=True, exist_ok=True)
-    return root
 
 
 def ict_folder() -> Path:
@@ -139,7 +134,7 @@ def load_rig_folder(path: str | os.PathLike, units: str | None = None, name: str
         raise RigError(f"rig folder {folder} does not exist; give a folder with neutral.obj and expressions/")
     name = name or folder.name
     files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in (".obj", ".json", ".txt"))
-    cache = cache_dir() / "rigs" / f"{name}-{_folder_key(folder, files, units, name)}.npz"
+    cache = cache_root("rigs", create=True) / f"{name}-{_folder_key(folder, files, units, name)}.npz"
     if use_cache and cache.is_file():
         try:
             with np.load(cache, allow_pickle=False) as z:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import sys
 import time
@@ -31,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+import training.cache
 
 from . import metrics
 from .evaldata import EvalData, displacements, rig_data, synthetic_data
@@ -42,7 +43,7 @@ SAMPLES = 64
 
 
 def cache_root() -> Path:
-    return Path(os.environ.get("FACEMOTION_CACHE", Path.home() / ".cache" / "facemotion")) / "gan"
+    return training.cache.cache_root("gan")
 
 
 def eval_pairs(num_labels: int, ends: int = 3, seed: int = 0) -> list[tuple[int, int]]:

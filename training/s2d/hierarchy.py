@@ -17,14 +17,14 @@ vertex positions (decimation is geometric) and the settings. Units follow the in
 from __future__ import annotations
 
 import hashlib
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import MeshError
 from facemotion_runtime.mesh_io import faces_hash
+
+from training.cache import cache_root
 
 from .spirals import extract_spirals
 
@@ -75,11 +75,6 @@ class Hierarchy:
         return cls(get("vertices", levels + 1), get("faces", levels + 1), get("spirals", levels + 1),
                    get("down_idx", levels), get("up_idx", levels), get("up_w", levels),
                    length, dilation, factor, str(np.asarray(arrays["topology_hash"])))
-
-
-def cache_dir() -> Path:
-    """``$FACEMOTION_CACHE`` or ``~/.cache/facemotion``."""
-    return Path(os.environ.get("FACEMOTION_CACHE") or Path.home() / ".cache" / "facemotion")
 
 
 def hierarchy_key(vertices: np.ndarray, faces: np.ndarray, levels: int, factor: int,
@@ -186,7 +181,7 @@ def build_hierarchy(vertices: np.ndarray, faces: np.ndarray, levels: int = 4, fa
     if len(faces) < 4 * factor ** levels:
         raise MeshError(f"a mesh of {len(faces)} triangles is too small for {levels} levels of factor "
                         f"{factor}; use fewer levels or a finer mesh")
-    path = cache_dir() / "hierarchy" / f"{hierarchy_key(vertices, faces, levels, factor, spiral_length, dilation)}.npz"
+    path = cache_root("hierarchy") / f"{hierarchy_key(vertices, faces, levels, factor, spiral_length, dilation)}.npz"
     if cache and path.is_file():
         try:
             with np.load(path, allow_pickle=False) as z:

@@ -8,7 +8,6 @@ weights for the ablation). :func:`make_factories` builds a fresh instance of eve
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -16,13 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from training.cache import cache_root
 from training.data.dataset import FaceData
 
 from .baselines import DL3DMM, PCA3DMM
-
-
-def cache_root() -> Path:
-    return Path(os.environ.get("FACEMOTION_CACHE", Path.home() / ".cache" / "facemotion"))
 
 
 class S2DMethod:
@@ -51,7 +47,7 @@ class S2DMethod:
 
 
 def _ckpt_dir() -> Path:
-    path = cache_root() / "s2d_eval"
+    path = cache_root("s2d_eval")
     path.mkdir(parents=True, exist_ok=True)
     return path
 

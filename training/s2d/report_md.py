@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 
-from .report import EXTRAS, PAPER, PROTOCOLS, markdown_table
-
 INTRO = """# S2D-Dec evaluation (paper Tables 1-4, Figs. 4-5)
 
 Sparse-to-dense decoding: 68 landmark displacements -> dense per-vertex displacements. Every number
@@ -39,6 +37,36 @@ METHODS = """## Methods (same data, same splits)
   reconstruction (0.1), Adam 1e-3 with cosine decay over its epochs or its CPU time budget, whichever
   ends first.
 """
+
+
+def fmt(summary: dict | None) -> str:
+    if not summary:
+        return "-"
+    return f"{summary['mean_mm']:.3f} ± {summary['std_mm']:.3f}"
+
+
+def markdown_table(table: dict[str, dict[str, dict]], protocols: list[str], headers: list[str] | None = None,
+                   bold_best: bool = True) -> str:
+    """``table``: {protocol: {method: summary}} -> rows = methods, columns = protocols."""
+    methods = list(dict.fromkeys(m for p in protocols for m in table.get(p, {})))
+    best = {p: min(table[p], key=lambda m: table[p][m]["mean_mm"]) for p in protocols if table.get(p)}
+    lines = ["| method | " + " | ".join(headers or protocols) + " |",
+             "|---|" + "---|" * len(protocols)]
+    for m in methods:
+        cells = []
+        for p in protocols:
+            s = fmt(table.get(p, {}).get(m))
+            cells.append(f"**{s}**" if bold_best and best.get(p) == m and s != "-" else s)
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+PAPER = {"S2D-Dec": 0.52, "PCA-220": 0.76, "DL-3DMM": 0.86, "Neural3DMM": 0.75}  # CoMA expression split, mm
+PROTOCOLS = {"expression": "expression 4-fold (coma-like)", "identity": "identity 4-fold (coma-like)",
+             "expression_holdout": "2-expression hold-out (emotions)",
+             "identity_holdout": "10-identity hold-out (emotions)"}
+EXTRAS = {"cross": "coma-like -> emotions", "cross_reverse": "emotions -> coma-like"}
+
 
 
 def _settings_md(s: dict) -> str:

@@ -16,15 +16,14 @@ from pathlib import Path
 
 from facemotion_runtime._atomic import atomic_path
 
+from training.cache import cache_root
 from training.data.dataset import FaceData
 
 VERSION = 2
 
 
 def _root() -> Path:
-    from .methods import cache_root
-
-    return cache_root() / "s2d_eval" / "results"
+    return cache_root("s2d_eval", "results")
 
 
 def _update(h, data: FaceData) -> None:

@@ -18,10 +18,12 @@ from pathlib import Path
 import numpy as np
 from facemotion_runtime.errors import FaceMotionError
 
+from training.cache import cache_root
+
 from ..dataset import FaceData
 from ..recipes import COMA_LABELS, COMA_RECIPES, EMOTION_LABELS, EMOTION_RECIPES, Recipe
 from ..rig import Rig
-from ..rig_files import cache_dir, load_ict_rig, load_rig_folder
+from ..rig_files import load_ict_rig, load_rig_folder
 from .generate import build_transitions, synthesise
 
 SYNTH_VERSION = 1
@@ -94,7 +96,7 @@ def cached_preset(name: str, rig: str | Rig, seed: int = 0, frame_step: int = 1,
     """:func:`build_preset`, built once into the cache directory and loaded from there thereafter."""
     get_preset(name)
     rig = get_rig(rig)
-    path = (cache_dir() / "synth" /
+    path = (cache_root("synth", create=True) /
             f"{name}-{rig.name}-seed{seed}-step{frame_step}-{rig_hash(rig)}-v{SYNTH_VERSION}.npz")
     if path.is_file():
         try:
