@@ -35,18 +35,10 @@ from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
 from .srvf import from_unit, resample_srvf, to_unit
+from .units import unit_scale
 
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
 DECODE_CHUNK = 4  # frames per decoder run (measured fastest with the smallest arena; docs/performance.md)
-
-
-def unit_scale(units: str) -> float:
-    """Millimetres per ``units`` ('mm', 'cm' or 'm')."""
-    try:
-        return UNITS[units]
-    except KeyError:
-        raise InputError(f"unknown units '{units}'; use one of {', '.join(UNITS)}") from None
 
 
 def finite(array, name: str, shape_tail: tuple[int, ...] | None = None) -> np.ndarray:

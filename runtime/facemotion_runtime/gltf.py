@@ -35,10 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import normals
 from ._atomic import atomic_path
 from .errors import InputError, OutputError
+from .units import UNITS
 
-UNIT_TO_METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+UNIT_TO_METRES = {u: mm / 1000.0 for u, mm in UNITS.items()}
 NORMAL_MODES = (None, "base", "animated")
 _GLB_MAGIC, _JSON_CHUNK, _BIN_CHUNK = 0x46546C67, 0x4E4F534A, 0x004E4942
 _FLOAT, _U16, _U32 = 5126, 5123, 5125
@@ -51,19 +53,8 @@ def _pad4(n: int) -> int:
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals of ``(..., N, 3)`` vertices; ``(0, 0, 1)`` where undefined."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[..., faces, :]  # (..., F, 3, 3)
-    fn = np.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])
-    acc = np.zeros((v.shape[-2],) + v.shape[:-2] + (3,))  # vertex axis first for the scatter-add
-    fn = np.moveaxis(fn, -2, 0)
-    for corner in range(3):  # three vectorised scatter-adds, not a loop over vertices
-        np.add.at(acc, faces[:, corner], fn)
-    acc = np.moveaxis(acc, 0, -2)
-    length = np.linalg.norm(acc, axis=-1, keepdims=True)
-    out = np.divide(acc, length, out=np.zeros_like(acc), where=length > 1e-30)
-    out[..., 2] = np.where(length[..., 0] > 1e-30, out[..., 2], 1.0)
-    return out.astype(np.float32)
+    """glTF's unit normals, float32: :func:`facemotion_runtime.normals.vertex_normals`, ``(0, 0, 1)`` where undefined."""
+    return normals.vertex_normals(vertices, faces, undefined=(0.0, 0.0, 1.0)).astype(np.float32)
 
 
 class GlbWriter:

@@ -20,6 +20,7 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .errors import FaceMotionError, InputError
+from .normals import vertex_normals
 
 VIEWS = {"front": 0.0, "three_quarter": -35.0, "side": -90.0}  # yaw in degrees (subject turns to its left)
 SKIN = np.array([0.80, 0.68, 0.60])
@@ -64,23 +65,6 @@ def _check(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndar
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
         raise InputError(f"faces must be (F, 3) triangle indices into {len(v)} vertices, got shape {f.shape}")
     return v, f
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Angle-weighted unit vertex normals (N, 3) (independent of how quads were split)."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-20)
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        e1 = tri[:, (k + 1) % 3] - tri[:, k]
-        e2 = tri[:, (k + 2) % 3] - tri[:, k]
-        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
-            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-20)
-        wn = fn * np.arccos(np.clip(cos, -1, 1))[:, None]
-        for c in range(3):
-            n[:, c] += np.bincount(faces[:, k], weights=wn[:, c], minlength=len(vertices))
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _camera(points: np.ndarray, width: int, height: int, margin: float = 0.06):

@@ -35,11 +35,10 @@ from pathlib import Path
 import numpy as np
 from facemotion_runtime.errors import FaceMotionError, MeshError
 from facemotion_runtime.mesh_io import MESH_SUFFIXES, read_mesh
+from facemotion_runtime.units import UNITS
 from tqdm.auto import tqdm
 
 from .dataset import FaceData, Take
-
-UNIT_TO_MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 
 
 class DatasetError(FaceMotionError):
@@ -73,15 +72,15 @@ def frame_number(path: Path) -> int | None:
     return int(nums[-1]) if nums else None
 
 
-def unit_scale(root: Path, default: str) -> tuple[float, str]:
+def folder_unit_scale(root: Path, default: str) -> tuple[float, str]:
     """Factor to millimetres for ``root``: its ``units.txt`` if present, else ``default``."""
     unit = default
     f = root / "units.txt"
     if f.is_file():
         unit = f.read_text().strip().lower()
-        if unit not in UNIT_TO_MM:
-            raise BadFileError(f"{f} says units '{unit}'; write one of {', '.join(UNIT_TO_MM)}")
-    return UNIT_TO_MM[unit], unit
+        if unit not in UNITS:
+            raise BadFileError(f"{f} says units '{unit}'; write one of {', '.join(UNITS)}")
+    return UNITS[unit], unit
 
 
 def load_landmarks(root: Path, landmarks: Sequence[int] | np.ndarray | None, num_vertices: int) -> np.ndarray:
@@ -179,7 +178,7 @@ def read_coma(root: str | os.PathLike, subjects: Sequence[str] | None = None,
         raise EmptyDatasetError(f"CoMA root {root} is not a folder; give the folder holding one folder per subject")
     if frame_step < 1:
         raise ValueError("frame_step must be >= 1")
-    scale, _ = unit_scale(root, "m")
+    scale, _ = folder_unit_scale(root, "m")
     subject_dirs = _subfolders(root, subjects, "subject")
     takes: list[Take] = []
     neutrals: dict[str, np.ndarray] = {}
@@ -222,9 +221,9 @@ def read_mesh_folder(root: str | os.PathLike, subject: str = "s0", label: str | 
     root = Path(root)
     if not root.is_dir():
         raise EmptyDatasetError(f"{root} is not a folder; give a folder of per-frame .ply/.obj meshes")
-    if units is not None and units not in UNIT_TO_MM:
-        raise ValueError(f"units must be one of {', '.join(UNIT_TO_MM)}, got {units!r}")
-    scale = UNIT_TO_MM[units] if units is not None else unit_scale(root, "mm")[0]
+    if units is not None and units not in UNITS:
+        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    scale = UNITS[units] if units is not None else folder_unit_scale(root, "mm")[0]
     verts, faces = read_frames(mesh_files(root)[::frame_step], scale, progress=True)
     lm = load_landmarks(root, landmarks, verts.shape[1])
     take = Take(subject, label or root.name, verts)

@@ -32,9 +32,9 @@ from .readers import (
     EmptyDatasetError,
     MissingFramesError,
     VertexCountError,
+    folder_unit_scale,
     load_landmarks,
     natural_key,
-    unit_scale,
 )
 
 _ALLOWED = {
@@ -93,7 +93,7 @@ def read_vocaset(root: str | os.PathLike, subjects: Sequence[str] | None = None,
     root = Path(root)
     if frame_step < 1:
         raise ValueError("frame_step must be >= 1")
-    scale, _ = unit_scale(root, "m")
+    scale, _ = folder_unit_scale(root, "m")
     verts_path = root / "data_verts.npy"
     if not verts_path.is_file():
         raise EmptyDatasetError(f"{verts_path} is missing; a VOCASET root holds data_verts.npy, templates.pkl "

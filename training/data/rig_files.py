@@ -25,12 +25,12 @@ import numpy as np
 from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.errors import FaceMotionError
 from facemotion_runtime.mesh_io import read_mesh
+from facemotion_runtime.units import UNITS
 
 from training.cache import cache_root
 
 from .rig import Rig
 
-UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 CACHE_VERSION = 1
 
 
@@ -102,10 +102,10 @@ def _parse_folder(folder: Path, units: str | None, name: str) -> Rig:
     n = len(mesh.vertices)
     landmarks, file_units = _landmarks(folder, n)
     units = units or file_units
-    if units not in UNIT_TO_MM:
+    if units not in UNITS:
         raise RigError(f"units of rig folder {folder} are {units!r}; pass units='mm'|'cm'|'m' "
                        "or put \"units\" in landmarks.json")
-    scale = UNIT_TO_MM[units]
+    scale = UNITS[units]
 
     def deltas(sub: str) -> tuple[list[str], np.ndarray]:
         paths = sorted((folder / sub).glob("*.obj"))

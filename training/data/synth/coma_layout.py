@@ -15,22 +15,22 @@ from pathlib import Path
 import numpy as np
 from facemotion_runtime.errors import OutputError
 from facemotion_runtime.mesh_io import write_mesh
+from facemotion_runtime.units import UNITS
 from tqdm.auto import tqdm
 
 from ..dataset import FaceData
-from ..rig_files import UNIT_TO_MM
 
 
 def write_coma_layout(data: FaceData, root: str | os.PathLike, units: str = "m", progress: bool = True) -> Path:
     """Write every expression take as a CoMA-style PLY folder; returns ``root``."""
-    if units not in UNIT_TO_MM:
-        raise OutputError(f"units {units!r} unknown; use one of {', '.join(UNIT_TO_MM)}")
+    if units not in UNITS:
+        raise OutputError(f"units {units!r} unknown; use one of {', '.join(UNITS)}")
     root = Path(root)
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"cannot create {root} ({exc}); choose a writable folder") from None
-    scale = 1.0 / UNIT_TO_MM[units]
+    scale = 1.0 / UNITS[units]
     takes = [t for t in data.takes if t.kind == "expression"]
     meta = []
     seen: set[tuple[str, str]] = set()

@@ -1,6 +1,6 @@
 """Deformation transfer of expression displacements from the generic neutral to a subject's neutral.
 
-Each vertex gets a local surface frame: its normal ``n`` (area-weighted), a tangent ``t`` (the edge to a
+Each vertex gets a local surface frame: its normal ``n`` (area-weighted, :func:`facemotion_runtime.normals.vertex_normals`), a tangent ``t`` (the edge to a
 fixed neighbour, projected off the normal) and ``b = n x t``. A displacement ``d`` of the generic neutral
 is written in the generic frame and re-expressed in the subject's frame, scaled by the ratio of local
 scales (mean incident edge length)::
@@ -16,20 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (N, 3); zero where a vertex is in no (non-degenerate) face."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
-    n = np.zeros_like(v)
-    for k in range(3):
-        idx = faces[:, k]
-        for c in range(3):
-            n[:, c] += np.bincount(idx, weights=fn[:, c], minlength=len(v))
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
+from facemotion_runtime.normals import vertex_normals
 
 
 def fixed_neighbours(faces: np.ndarray, num_vertices: int) -> np.ndarray:
