@@ -30,10 +30,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from facemotion_runtime import errors, sphere
 from facemotion_runtime._atomic import atomic_path
 from tqdm import tqdm
+
+from training import distributed
 
 from . import sphere_torch as st
 from .data import TransitionSet, load_transitions
@@ -81,32 +82,6 @@ def prepare(data: TransitionSet) -> Prepared:
                     torch.from_numpy(data.start), torch.from_numpy(data.end), mu, sd)
 
 
-def _world() -> tuple[int, int]:
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        if not dist.is_initialized():
-            dist.init_process_group("gloo")
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-def _all_reduce_grads(module: torch.nn.Module, world: int) -> None:
-    if world == 1:
-        return
-    for prm in module.parameters():
-        if prm.grad is not None:
-            dist.all_reduce(prm.grad)
-            prm.grad /= world
-
-
-def _stop(flag: bool, world: int) -> bool:
-    """Stop when any process says so (all processes agree)."""
-    if world == 1:
-        return flag
-    t = torch.tensor([float(flag)])
-    dist.all_reduce(t)
-    return bool(t.item() > 0)
-
-
 def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: TrainConfig | None = None,
           resume: bool = False, command: str | None = None, progress: bool = True) -> Path:
     """Train and return the path of ``final.pt`` (written by process 0)."""
@@ -114,7 +89,7 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
     data = load_transitions(data)
     if len(data) < 2:
         raise errors.InputError("Motion3DGAN needs at least 2 training transitions")
-    rank, world = _world()
+    rank, world = distributed.setup()
     if cfg.batch % world:
         raise errors.InputError(f"--batch {cfg.batch} must be divisible by the {world} processes")
     out = Path(out)
@@ -160,10 +135,7 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             "data_source": data.source, "num_train": M, "world_size": world}
 
     def save(name: str, it: int, wall: float) -> None:
-        rngs = [rng.get_state()]
-        if world > 1:
-            rngs = [torch.zeros_like(rngs[0]) for _ in range(world)]
-            dist.all_gather(rngs, rng.get_state())
+        rngs = distributed.gather(rng.get_state(), world)
         if rank != 0:
             return
         ck = dict(meta, generator=G.state_dict(), critic=D.state_dict(), opt_g=opt_g.state_dict(),
@@ -184,14 +156,14 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             loss_d, logs_d = critic_loss(D, rv, ra, fv, fa, s, e, cfg.gp_weight, rng)
             opt_d.zero_grad(set_to_none=True)
             loss_d.backward()
-            _all_reduce_grads(D, world)
+            distributed.average_gradients(D, world)
             opt_d.step()
         rv, ra, s, e = real_batch()
         fv, fa = fake(s, e)
         loss_g, logs_g = generator_loss(D, fv, fa, rv, ra, s, e, cfg.alpha_adv, cfg.alpha_rec)
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
-        _all_reduce_grads(G, world)
+        distributed.average_gradients(G, world)
         opt_g.step()
         if (it + 1) % cfg.log_every == 0 or it + 1 == cfg.iters:
             rec = {"iter": it + 1, "time_s": round(time.perf_counter() - t0, 2), **logs_d, **logs_g}
@@ -202,7 +174,7 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
             bar.set_postfix(w=f"{logs_d['wdist']:.3f}", rec=f"{logs_g['rec']:.3f}")
         if (it + 1) % cfg.ckpt_every == 0:
             save("last.pt", it + 1, time.perf_counter() - t0)
-        if cfg.max_minutes is not None and _stop(time.perf_counter() - run0 > 60 * cfg.max_minutes, world):
+        if cfg.max_minutes is not None and distributed.any_process(time.perf_counter() - run0 > 60 * cfg.max_minutes, world):
             break
     done = it + 1 if cfg.iters > start_iter else start_iter
     wall = time.perf_counter() - t0
@@ -256,9 +228,8 @@ def main(argv: list[str] | None = None) -> None:
         path = train(args.transitions, args.out, cfg, resume=args.resume, command=command)
     except errors.FaceMotionError as exc:
         sys.exit(f"error: {exc}")
-    rank = dist.get_rank() if dist.is_initialized() else 0
-    if dist.is_initialized():
-        dist.destroy_process_group()
+    rank = distributed.rank()
+    distributed.teardown()
     if rank == 0:
         print(f"wrote {path}")
 

@@ -20,7 +20,6 @@ seeded shuffling (``DistributedSampler(seed).set_epoch``), deterministic algorit
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -32,6 +31,7 @@ from facemotion_runtime.errors import InputError
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, TensorDataset
 
+from training import distributed
 from training.data.dataset import FaceData
 
 from .checkpoint import hierarchy_to_tensors, load_checkpoint, save_checkpoint
@@ -117,14 +117,6 @@ def split_indices(groups: np.ndarray, fraction: float, by: str, seed: int) -> tu
     return np.flatnonzero(~val), np.flatnonzero(val)
 
 
-def _dist() -> tuple[int, int]:
-    """(rank, world size); initialises gloo when launched by torchrun with several processes."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo")
-    return int(os.environ.get("RANK", "0")), world
-
-
 @torch.no_grad()
 def predict(decoder: S2DDecoder, landmark_disp: np.ndarray, batch: int = 256) -> np.ndarray:
     """Dense displacements (B, N, 3) mm float32 of landmark displacements (B, 68, 3) mm."""
@@ -176,7 +168,7 @@ def _log(path: Path, line: str) -> None:
 def train_s2d(data: FaceData | S2DArrays, config: TrainConfig | None = None) -> Path:
     """Train (or resume) S2D-Dec; returns the path of ``best.pt`` (``last.pt`` without validation)."""
     cfg = config or TrainConfig()
-    rank, world = _dist()
+    rank, world = distributed.setup()
     torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     arr = prepare_arrays(data, cfg.frame_step) if isinstance(data, FaceData) else data
@@ -254,15 +246,12 @@ def train_s2d(data: FaceData | S2DArrays, config: TrainConfig | None = None) -> 
                            f"val_mm {val_mm:.4f} best {best:.4f} seconds {secs:.1f}")
         if cfg.max_minutes is not None and time.time() - t_start > 60 * cfg.max_minutes:
             break
-    if world > 1:
-        torch.distributed.barrier()
+    distributed.barrier(world)
     return best_path if len(va) else last_path
 
 
 def _command(args: list[str]) -> str:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    launch = f"torchrun --nproc_per_node {world} -m" if world > 1 else "python -m"
-    return f"{launch} training.s2d.train " + " ".join(args)
+    return distributed.launch_command("training.s2d.train") + " " + " ".join(args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,10 +279,9 @@ def main(argv: list[str] | None = None) -> int:
                       resume=a.resume, max_minutes=a.max_minutes, progress=not a.no_progress,
                       train_command=_command(argv if argv is not None else sys.argv[1:]))
     path = train_s2d(FaceData.load(a.data), cfg)
-    if int(os.environ.get("RANK", "0")) == 0:
+    if distributed.rank() == 0:
         print(path)
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        torch.distributed.destroy_process_group()
+    distributed.teardown()
     return 0
 
 
