@@ -7,7 +7,6 @@ import onnx
 import pytest
 import torch
 from facemotion_runtime.mesh_io import faces_hash, read_mesh
-from s2d_toy import half_sphere
 
 from export.export_decoder import PARITY_MM, check_parity, export_decoder, export_decoder_checkpoint
 from export.fast_graph import FastS2D
@@ -15,6 +14,7 @@ from export.onnx_export import max_abs_errors, op_types
 from training.s2d.checkpoint import hierarchy_to_tensors, save_checkpoint
 from training.s2d.decoder import S2DDecoder
 from training.s2d.hierarchy import build_hierarchy
+from training.toy import half_sphere
 
 
 @pytest.fixture(scope="module")

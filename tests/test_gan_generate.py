@@ -10,8 +10,8 @@ from facemotion_runtime.motion import encode_motion
 from facemotion_runtime.normalise import normalise
 
 from training.gan import generate as g
-from training.gan.data import base_face
 from training.gan.models import ExportGenerator, Generator, ModelConfig
+from training.toy import base_face
 
 LABELS = ["neutral", "a", "b", "c"]
 

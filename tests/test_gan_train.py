@@ -13,8 +13,9 @@ import pytest
 import torch
 from facemotion_runtime import sphere
 
-from training.gan.data import load_transitions, synthetic_transitions
+from training.data.transitions import Transitions
 from training.gan.train import TrainConfig, load_checkpoint, load_generator, prepare, train
+from training.toy import synthetic_transitions
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -80,17 +81,22 @@ def test_learns_label_pairs(tmp_path):
     assert end_error(path) < 0.5 * end_error(untrained)
 
 
-def test_loads_augment_transitions_file(tmp_path):
-    tr_mod = pytest.importorskip("training.data.transitions")
+def test_trains_from_the_transitions_file_with_float64_numerics(tmp_path):
+    """The one Transitions file: saved by the augmentation, read by the GAN; prepare() works in float64."""
     ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=1)
-    subjects = ts.subjects
-    obj = tr_mod.Transitions(ts.labels, ts.start, ts.end, ts.tracks, ts.unit, ts.amplitude, ts.subject, ts.origin,
-                             ts.prototypes, {s: ts.neutrals[i] for i, s in enumerate(subjects)},
-                             {s: np.zeros((1, 3)) for s in subjects}, {s: 100.0 for s in subjects})
-    path = obj.save(tmp_path / "t.npz")
-    back = load_transitions(path)
-    assert back.labels == ts.labels and back.neutral_scale_mm == 100.0 and len(back) == len(ts)
-    np.testing.assert_allclose(back.neutrals, ts.neutrals, atol=1e-6)
+    scaled = Transitions(ts.labels, ts.start, ts.end, ts.tracks, ts.unit, ts.amplitude, ts.subject, ts.origin,
+                         ts.prototypes, ts.neutral, ts.centre, {s: 100.0 + i for i, s in enumerate(ts.subjects)})
+    back = Transitions.load(scaled.save(tmp_path / "t.npz"))
+    assert back.labels == ts.labels and len(back) == len(ts) and back.neutral_scale_mm == 100.5
+    assert back.subjects == ["s0", "s1"]
+    np.testing.assert_array_equal(back.neutrals, ts.neutrals)
+    a, b = prepare(ts), prepare(back)
+    assert a.p.dtype == np.float64
+    np.testing.assert_array_equal(a.p, b.p)
+    torch.testing.assert_close(a.v, b.v, rtol=0, atol=0)
+    # the tangent vectors are computed in float64 from the stored float32 SRVFs and only then rounded
+    v64 = sphere.log_map(a.p, np.asarray(back.unit, np.float64)).reshape(a.v.shape)
+    torch.testing.assert_close(a.v, torch.from_numpy(v64).float(), rtol=0, atol=0)
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from training.s2d.baselines._linear import LinearLandmarkModel
 from training.s2d.frames import frame_set
 from training.s2d.metrics import ErrorStats, evaluate_method
 from training.s2d.protocols import identity_folds
-from training.s2d.toy import toy_data
+from training.toy import toy_data
 
 
 @pytest.fixture(scope="module")

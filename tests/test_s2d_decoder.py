@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from s2d_toy import half_sphere
 
 from training.s2d.decoder import S2DDecoder
 from training.s2d.hierarchy import build_hierarchy
 from training.s2d.layers import SpiralConv, Upsample
 from training.s2d.losses import S2DLoss, landmark_weights, mean_edge_length
+from training.toy import half_sphere
 
 CHANNELS = (32, 16, 16, 8)
 

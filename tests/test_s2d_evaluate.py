@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from training.s2d import protocols as P
-from training.s2d.toy import toy_data
+from training.toy import toy_data
 
 
 def test_folds_partition_labels_and_subjects():

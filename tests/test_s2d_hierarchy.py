@@ -11,6 +11,7 @@ from facemotion_runtime.mesh_io import read_mesh
 
 from training.s2d.hierarchy import build_hierarchy
 from training.s2d.spirals import extract_spirals, ordered_rings
+from training.toy import half_sphere
 
 ICT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ict-face"
 
@@ -25,17 +26,6 @@ def grid_mesh(n: int = 71, spacing: float = 2.0) -> tuple[np.ndarray, np.ndarray
     return v, f
 
 
-def half_sphere() -> tuple[np.ndarray, np.ndarray]:
-    """An icosphere (radius 80 mm) cut in half: ~5k vertices with an open boundary."""
-    s = trimesh.creation.icosphere(subdivisions=5, radius=80.0)
-    keep = s.vertices[:, 2] >= -1e-9
-    fk = s.faces[keep[s.faces].all(1)]
-    used = np.unique(fk)
-    remap = np.full(len(s.vertices), -1)
-    remap[used] = np.arange(len(used))
-    return np.asarray(s.vertices[used]), remap[fk]
-
-
 def bowl() -> tuple[np.ndarray, np.ndarray]:
     """The CoMA-sized grid bent into a shallow bowl (a flat grid has no quadric error to rank collapses)."""
     v, f = grid_mesh()
@@ -43,7 +33,7 @@ def bowl() -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
-MESHES = {"bowl": bowl, "half_sphere": half_sphere}
+MESHES = {"bowl": bowl, "half_sphere": lambda: half_sphere(subdivisions=5)}  # ~5k vertices, open boundary
 
 
 @pytest.fixture(autouse=True)
@@ -122,7 +112,7 @@ def test_linear_field_exact_on_flat_mesh():
 
 
 def test_cached_and_deterministic(tmp_path):
-    v, f = half_sphere()
+    v, f = half_sphere(subdivisions=5)
     h1 = build_hierarchy(v, f)
     files = list((tmp_path / "cache" / "hierarchy").glob("*.npz"))
     assert len(files) == 1

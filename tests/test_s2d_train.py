@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from s2d_toy import toy_data
 
 from training.s2d.checkpoint import load_checkpoint, load_decoder
 from training.s2d.train import TrainConfig, predict, prepare_arrays, split_indices, train_s2d
+from training.toy import linear_toy_data
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"channels": (32, 16, 16, 8), "levels": 3, "progress": False}
@@ -26,7 +26,7 @@ def _cache(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def data():
-    return toy_data()
+    return linear_toy_data()
 
 
 def log_epochs(path: Path) -> list[dict[str, float]]:

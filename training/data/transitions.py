@@ -14,6 +14,7 @@ Conventions
   (row 0, neutral, is zero).
 * ``neutral`` maps each subject to its normalised neutral landmarks (k, 3) float64; ``centre`` (1, 3) mm
   and ``scale`` (float, mm) undo the normalisation per subject.
+* ``source``: where the transitions came from (free text, e.g. the data set and augmentation seed).
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ FORMAT_VERSION = 1
 
 
 @dataclass
-class TransitionFields:
-    """The per-motion arrays every transition container holds (see the module docstring): this file
-    format's :class:`Transitions` and the GAN's float64 view (:class:`training.gan.data.TransitionSet`)."""
+class Transitions:
+    """M landmark transitions over a label set (see the module docstring for every field): the augmentation
+    writes them, the GAN trains on them (:func:`training.gan.train.prepare` makes its float64 tensors)."""
 
     labels: list[str]
     start: np.ndarray
@@ -44,18 +45,10 @@ class TransitionFields:
     subject: np.ndarray
     origin: np.ndarray
     prototypes: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.start)
-
-
-@dataclass
-class Transitions(TransitionFields):
-    """M landmark transitions over a label set (see the module docstring for every field)."""
-
     neutral: dict[str, np.ndarray] = field(default_factory=dict)
     centre: dict[str, np.ndarray] = field(default_factory=dict)
     scale: dict[str, float] = field(default_factory=dict)
+    source: str = ""
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.int64)
@@ -75,6 +68,24 @@ class Transitions(TransitionFields):
         if self.labels and self.labels[0] != "neutral":
             raise InputError(f"labels must start with 'neutral', got {self.labels[:3]}")
 
+    def __len__(self) -> int:
+        return len(self.start)
+
+    @property
+    def subjects(self) -> list[str]:
+        """The subjects with a known neutral, sorted."""
+        return sorted(self.neutral)
+
+    @property
+    def neutrals(self) -> np.ndarray:
+        """The subjects' normalised neutral landmarks stacked (S, k, 3) float64, in :attr:`subjects` order."""
+        return np.stack([np.asarray(self.neutral[s], np.float64) for s in self.subjects])
+
+    @property
+    def neutral_scale_mm(self) -> float:
+        """Mean Frobenius scale (mm) of the subjects' centred neutral landmarks: normalised units -> mm."""
+        return float(np.mean([float(v) for v in self.scale.values()])) if self.scale else 1.0
+
     def counts(self) -> dict[tuple[str, str], int]:
         """Number of transitions per (start label, end label)."""
         c = Counter(zip(self.start.tolist(), self.end.tolist()))
@@ -85,7 +96,7 @@ class Transitions(TransitionFields):
         i = np.asarray(mask_or_index)
         return Transitions(self.labels, self.start[i], self.end[i], self.tracks[i], self.unit[i],
                            self.amplitude[i], self.subject[i], self.origin[i], self.prototypes,
-                           self.neutral, self.centre, self.scale)
+                           self.neutral, self.centre, self.scale, self.source)
 
     def tracks_mm(self) -> np.ndarray:
         """``tracks`` mapped back to each subject's face (mm), float64."""
@@ -108,7 +119,7 @@ class Transitions(TransitionFields):
             scale.update(p.scale)
         cat = [np.concatenate([getattr(p, f) for p in parts])
                for f in ("start", "end", "tracks", "unit", "amplitude", "subject", "origin")]
-        return Transitions(first.labels, *cat, first.prototypes, neutral, centre, scale)
+        return Transitions(first.labels, *cat, first.prototypes, neutral, centre, scale, first.source)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write one ``.npz`` (no pickles) atomically."""
@@ -124,6 +135,7 @@ class Transitions(TransitionFields):
             "centre": np.stack([np.asarray(self.centre[s]).reshape(1, 3) for s in subjects]).astype(np.float64)
             if subjects else np.zeros((0, 1, 3)),
             "scale": np.asarray([self.scale[s] for s in subjects], dtype=np.float64),
+            "source": np.asarray(self.source),
         }
         path = Path(path)
         with atomic_path(path) as tmp:
@@ -148,6 +160,7 @@ class Transitions(TransitionFields):
                            z["amplitude"], z["subject"], z["origin"], z["prototypes"],
                            {s: z["neutral"][i] for i, s in enumerate(subjects)},
                            {s: z["centre"][i] for i, s in enumerate(subjects)},
-                           {s: float(z["scale"][i]) for i, s in enumerate(subjects)})
+                           {s: float(z["scale"][i]) for i, s in enumerate(subjects)},
+                           str(z["source"]) if "source" in z.files else "")
         except (KeyError, ValueError, OSError) as exc:
             raise InputError(f"{path} is not a transitions file ({type(exc).__name__}: {exc})") from None

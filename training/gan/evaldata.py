@@ -6,7 +6,7 @@
 subjects only. Composed ground truth: 5 label sequences A->B->C->D (fixed seed), played by the
 synthesiser's apex-to-apex transitions (``preset_transitions``, ``kind="transition"``) of the held-out
 subjects, each transition re-sampled to 30 frames and chained, in the subject's normalised neutral frame.
-``synthetic_data()`` is the same on :func:`training.gan.data.synthetic_transitions` (for ``--quick``).
+``synthetic_data()`` is the same on :func:`training.toy.synthetic_transitions` (for ``--quick``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np
 from facemotion_runtime.normalise import normalise
 from facemotion_runtime.srvf import resample_track
 
-from .data import TransitionSet, load_transitions, synthetic_transitions
+from training.data.transitions import Transitions
+from training.toy import synthetic_transitions
 
 FRAMES = 30
 
@@ -36,27 +37,27 @@ class Composed:
 @dataclass
 class EvalData:
     rig: str
-    train: TransitionSet
-    test: TransitionSet
+    train: Transitions
+    test: Transitions
     reference: np.ndarray  # (68, 3) normalised mean training neutral: the face generated motions play on
     composed: list[Composed]
     source: str
 
 
-def neutral_of(ts: TransitionSet, subjects: np.ndarray) -> np.ndarray:
+def neutral_of(ts: Transitions, subjects: np.ndarray) -> np.ndarray:
     """Normalised neutral landmarks of each subject name ``(n, 68, 3)``."""
     index = {s: i for i, s in enumerate(ts.subjects)}
     return ts.neutrals[[index[s] for s in subjects]]
 
 
-def displacements(ts: TransitionSet) -> np.ndarray:
+def displacements(ts: Transitions) -> np.ndarray:
     """Tracks minus their subject's normalised neutral ``(M, 30, 68, 3)``."""
     return ts.tracks - neutral_of(ts, ts.subject)[:, None]
 
 
-def train_prototypes(ts: TransitionSet) -> np.ndarray:
+def train_prototypes(ts: Transitions) -> np.ndarray:
     """Per-label mean apex displacement over the real neutral->X transitions of ``ts`` (row 0 zero)."""
-    protos = np.zeros_like(ts.prototypes)
+    protos = np.zeros(ts.prototypes.shape)  # float64, as the evaluation composes
     disp = displacements(ts)[:, -1]
     for x in range(1, len(ts.labels)):
         m = (ts.start == 0) & (ts.end == x) & (ts.origin == "real")
@@ -76,16 +77,16 @@ def sequences(num_labels: int, count: int = 5, transitions: int = 3, seed: int =
     return out
 
 
-def split(ts: TransitionSet, test_subjects: list[str]) -> tuple[TransitionSet, TransitionSet]:
+def split(ts: Transitions, test_subjects: list[str]) -> tuple[Transitions, Transitions]:
     """Train / test by subject, training prototypes on both."""
     held = np.isin(ts.subject, test_subjects)
-    train, test = ts.subset(~held), ts.subset(held)
+    train, test = ts.take(~held), ts.take(held)
     protos = train_prototypes(train)
     train.prototypes = test.prototypes = protos
     return train, test
 
 
-def reference_face(train: TransitionSet) -> np.ndarray:
+def reference_face(train: Transitions) -> np.ndarray:
     used = sorted(set(train.subject.tolist()))
     return normalise(neutral_of(train, np.asarray(used)).mean(axis=0)).shape
 
@@ -123,7 +124,8 @@ def rig_data(rig: str, cache: Path, test_subjects: int = 3, seed: int = 0, progr
         fd = cached_preset("coma-like", rig, progress=progress)
         apexes = {(t.subject, t.label): t.apex for t in fd.takes if t.apex is not None}
         augment(fd, labels, seed=seed, apexes=apexes, progress=progress).save(tpath)
-    ts = load_transitions(tpath, source=source)
+    ts = Transitions.load(tpath)
+    ts.source = source
     held = sorted(ts.subjects, key=natural_key)[-test_subjects:]
     train, test = split(ts, held)
     seqs = sequences(len(labels), seed=seed)

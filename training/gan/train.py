@@ -35,9 +35,9 @@ from facemotion_runtime._atomic import atomic_path
 from tqdm import tqdm
 
 from training import distributed
+from training.data.transitions import Transitions
 
 from . import sphere_torch as st
-from .data import TransitionSet, load_transitions
 from .losses import critic_loss, generator_loss
 from .models import DIM, SAMPLES, Critic, ExportGenerator, Generator, ModelConfig
 
@@ -72,21 +72,24 @@ class Prepared:
     log_amp_std: float
 
 
-def prepare(data: TransitionSet) -> Prepared:
-    """Karcher mean, log maps and amplitude statistics of the training set."""
-    p = sphere.karcher_mean(data.unit)
-    v = sphere.log_map(p, data.unit).reshape(len(data), SAMPLES, DIM)
-    log_amp = np.log(np.maximum(data.amplitude, 1e-12))
+def prepare(data: Transitions) -> Prepared:
+    """Karcher mean, log maps and amplitude statistics of the training set (float64 numpy; then tensors)."""
+    unit = np.asarray(data.unit, np.float64)
+    p = sphere.karcher_mean(unit)
+    v = sphere.log_map(p, unit).reshape(len(data), SAMPLES, DIM)
+    log_amp = np.log(np.maximum(np.asarray(data.amplitude, np.float64), 1e-12))
     mu, sd = float(log_amp.mean()), float(max(log_amp.std(), 1e-6))
     return Prepared(p, torch.from_numpy(v).float(), torch.from_numpy((log_amp - mu) / sd).float(),
-                    torch.from_numpy(data.start), torch.from_numpy(data.end), mu, sd)
+                    torch.from_numpy(np.asarray(data.start, np.int64)), torch.from_numpy(np.asarray(data.end, np.int64)),
+                    mu, sd)
 
 
-def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: TrainConfig | None = None,
+def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: TrainConfig | None = None,
           resume: bool = False, command: str | None = None, progress: bool = True) -> Path:
     """Train and return the path of ``final.pt`` (written by process 0)."""
     cfg = cfg or TrainConfig()
-    data = load_transitions(data)
+    source = str(data) if isinstance(data, (str, os.PathLike)) else data.source
+    data = Transitions.load(data) if isinstance(data, (str, os.PathLike)) else data
     if len(data) < 2:
         raise errors.InputError("Motion3DGAN needs at least 2 training transitions")
     rank, world = distributed.setup()
@@ -132,7 +135,7 @@ def train(data: TransitionSet | str | os.PathLike, out: str | os.PathLike, cfg: 
                                 "min": float(data.amplitude.min()), "max": float(data.amplitude.max())},
             "neutral_scale_mm": data.neutral_scale_mm,
             "train_command": (f"{previous} ; then: " if previous else "") + (command or "library call"),
-            "data_source": data.source, "num_train": M, "world_size": world}
+            "data_source": source, "num_train": M, "world_size": world}
 
     def save(name: str, it: int, wall: float) -> None:
         rngs = distributed.gather(rng.get_state(), world)

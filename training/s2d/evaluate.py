@@ -53,7 +53,7 @@ class Settings:
     methods: tuple[str, ...] = ("S2D-Dec", "PCA-38", "PCA-220", "DL-3DMM", "Neural3DMM")
     extras_rig: str | None = None  # cross / transfer / ablation on this rig (default: the first)
     transfer_targets: int = 8
-    data: str = "preset"  # "preset" (the synthesiser) or "toy" (training.s2d.toy, for tests)
+    data: str = "preset"  # "preset" (the synthesiser) or "toy" (training.toy.toy_data, for tests)
     command: str = ""
     notes: str = ""  # discussion paragraph for docs/s2d.md (from --notes FILE)
 
@@ -73,7 +73,7 @@ def _log(msg: str) -> None:
 def load_sets(rig: str, s: Settings) -> tuple[FaceData, FaceData]:
     """(coma-like, emotions) of a rig, sub-sampled (quick: a few subjects / labels)."""
     if s.data == "toy":
-        from .toy import toy_data
+        from training.toy import toy_data
 
         return toy_data(6, 6, 10, seed=s.seed), toy_data(8, 4, 10, seed=s.seed + 1)
     from training.data.synth.presets import cached_preset, get_preset, get_rig
