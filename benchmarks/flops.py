@@ -73,10 +73,3 @@ def decoder_flops_per_frame(path: str | os.PathLike, num_landmarks: int = 68) ->
     """Per-frame FLOPs of an S2D decoder ONNX (input ``landmark_displacement`` (1, 68, 3))."""
     feeds = {"landmark_displacement": np.zeros((1, num_landmarks, 3), dtype=np.float32)}
     return onnx_flops(path, feeds)
-
-
-def generator_flops(path: str | os.PathLike, latent_dim: int = 128) -> dict[str, float]:
-    """FLOPs of one generator call (one transition)."""
-    feeds = {"z": np.zeros((1, latent_dim), dtype=np.float32), "start": np.zeros(1, dtype=np.int64),
-             "end": np.ones(1, dtype=np.int64)}
-    return onnx_flops(path, feeds)

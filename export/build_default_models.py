@@ -109,7 +109,7 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
     return res
 
 
-def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
+def build(out: Path, work: Path, *, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
           rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
@@ -192,12 +192,14 @@ def main(argv: list[str] | None = None) -> None:
     work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}{rig_tag}")
     if args.quick:
         out = args.out if args.out != REPO / "models" else work / "models"
-        report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None, rig=args.rig)
+        report = build(out, work, seed=args.seed, s2d_epochs=1, s2d_minutes=1.0, s2d_frame_step=40, gan_iters=10,
+                       threads=args.threads, command=command, results=None, rig=args.rig)
     else:
-        report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
-                       args.gan_iters, args.threads, command,
-                       REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
-                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset)
+        results = REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json"
+        report = build(args.out, work, seed=args.seed, s2d_epochs=args.s2d_epochs, s2d_minutes=args.s2d_minutes,
+                       s2d_frame_step=args.s2d_frame_step, gan_iters=args.gan_iters, threads=args.threads,
+                       command=command, results=results, reuse=args.reuse, rig=args.rig,
+                       s2d_schedule=args.s2d_schedule, preset=args.preset)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

@@ -79,7 +79,3 @@ def cached_frame_set(data: FaceData, size: int = 3) -> FrameSet:
     _CACHE.insert(0, (list(data.takes), fs))
     del _CACHE[size:]
     return fs
-
-
-def clear_frame_cache() -> None:
-    _CACHE.clear()

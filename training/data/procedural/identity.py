@@ -26,10 +26,6 @@ RANDOM_MODES = 5
 SEED = 20261214
 
 
-def mode_names() -> list[str]:
-    return [p for p, _ in ANATOMICAL] + [f"random{k}" for k in range(RANDOM_MODES)]
-
-
 def _random_field(neutral: np.ndarray, mirror: np.ndarray, rng: np.random.Generator, rms: float = 1.6):
     centres = neutral[rng.choice(np.flatnonzero(neutral[:, 2] > 20), size=4, replace=False)]
     widths = rng.uniform(30.0, 60.0, size=4)
