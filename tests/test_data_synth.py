@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from pathlib import Path
 
@@ -238,7 +237,6 @@ def test_cli(rig, tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(importlib.util.find_spec("training.data.augment") is None, reason="no training.data.augment")
 def test_cli_augment_hook(rig, tmp_path, monkeypatch):
     from training.data import build
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 from facemotion_runtime import FaceMotion
 from facemotion_runtime.models import ModelBundle, read_manifest
@@ -41,4 +42,11 @@ def test_generate_smoke():
     assert seq.num_frames == 19 and np.isfinite(seq.vertices).all()
     d = np.linalg.norm(seq.vertices - fm.face.vertices, axis=-1)
     assert d[0].mean() < 1.0  # the neutral start decodes close to the neutral face (mm)
-    assert d.max() < 100.0  # and nothing flies off (mm)
+    # every frame is the neutral plus the shipped decoder's output for the frame's landmark displacement, run
+    # here in a separate onnxruntime session: equal up to float32 rounding (the build's parity is ~1e-6 mm)
+    track, labels = fm.landmark_track(["neutral", "mouth_open", "neutral"], seed=0, frames=10)
+    assert labels == seq.labels
+    sess = ort.InferenceSession(str(MODELS / "decoder.onnx"), providers=["CPUExecutionProvider"])
+    x = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
+    dense = np.concatenate([sess.run(None, {"landmark_displacement": x[i:i + 1]})[0] for i in range(len(x))])
+    assert np.abs(seq.vertices - (fm.face.vertices + dense)).max() < 1e-3

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 
 import numpy as np
@@ -120,7 +119,12 @@ def test_threads_cgroup_v1(tmp_path):
     assert threads.default_threads(tmp_path) == threads.affinity_cpus()
 
 
-def test_threads_default_is_min_of_affinity_and_quota(tmp_path):
-    (tmp_path / "cpu.max").write_text("10000000 100000\n")  # 100 CPUs of quota
-    assert threads.default_threads(tmp_path) == len(os.sched_getaffinity(0))
-    assert 1 <= threads.default_threads() <= len(os.sched_getaffinity(0))
+def test_threads_default_is_min_of_affinity_and_quota(tmp_path, monkeypatch):
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: set(range(8)))  # 8 CPUs in the mask
+    assert threads.default_threads(tmp_path) == 8  # no quota file: the mask
+    (tmp_path / "cpu.max").write_text("10000000 100000\n")  # 100 CPUs of quota: the mask wins
+    assert threads.default_threads(tmp_path) == 8
+    (tmp_path / "cpu.max").write_text("300000 100000\n")  # 3 CPUs of quota: the quota wins
+    assert threads.default_threads(tmp_path) == 3
+    (tmp_path / "cpu.max").write_text("250000 100000\n")  # 2.5 CPUs rounds up
+    assert threads.default_threads(tmp_path) == 3

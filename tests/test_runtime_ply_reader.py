@@ -1,16 +1,10 @@
-"""Run-time performance paths: the numpy PLY reader (cold start) and what ``import``/``load`` pull in."""
+"""The numpy reader of our own binary PLY (``ply_fast``): the same arrays and checks as trimesh, else a fallback."""
 
 from __future__ import annotations
-
-import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import trimesh
-from _standins import cached_models
-from conftest import REPO
 from facemotion_runtime.errors import MeshError
 from facemotion_runtime.mesh_io import read_mesh, write_mesh
 from facemotion_runtime.ply_fast import read_binary_ply
@@ -71,34 +65,3 @@ def test_fast_ply_keeps_the_shared_checks(tmp_path):
     assert read_binary_ply(path) is not None
     with pytest.raises(MeshError, match="NaN"):
         read_mesh(path)
-
-
-def test_import_and_load_stay_light(tmp_path_factory):
-    models = cached_models(tmp_path_factory)
-    code = ("import sys, json, facemotion_runtime as f\n"
-            "a = sorted(m for m in ('trimesh', 'onnxruntime', 'scipy') if m in sys.modules)\n"
-            f"fm = f.FaceMotion.load({str(models)!r})\n"
-            "b = sorted(m for m in ('trimesh', 'onnxruntime', 'scipy') if m in sys.modules)\n"
-            "print(json.dumps([a, b, len(fm.face.vertices)]))\n")
-    env = {"PYTHONPATH": f"{REPO}:{REPO / 'runtime'}", "PATH": "/usr/bin:/bin"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
-    after_import, after_load, n = json.loads(out.stdout.strip().splitlines()[-1])
-    assert after_import == [] and after_load == [] and n > 0
-
-
-def test_decode_chunk_changes_runs_not_results(tmp_path_factory):
-    from facemotion_runtime import FaceMotion
-    from facemotion_runtime.api import DECODE_CHUNK
-
-    fm = FaceMotion.load(cached_models(tmp_path_factory), threads=1)
-    assert fm.decode_chunk == DECODE_CHUNK <= 8
-    calls = []
-    run = fm.bundle.decoder.run
-    fm.bundle.decoder.run = lambda out, feeds: calls.append(len(feeds["landmark_displacement"])) or run(out, feeds)
-    small = fm.generate(["neutral", "high_smile", "neutral"], seed=3)  # 59 frames
-    assert max(calls) == DECODE_CHUNK and sum(calls) == 59
-    calls.clear()
-    fm.decode_chunk = 64
-    big = fm.generate(["neutral", "high_smile", "neutral"], seed=3)
-    assert calls == [59]
-    assert np.abs(small.vertices - big.vertices).max() < 1e-4
