@@ -68,6 +68,24 @@ def _plots(r: dict, img: Path) -> list[str]:
     return names
 
 
+def _graph_speedups(r: dict) -> list[str]:
+    """The plain S2DDecoder export against the same weights as FastS2D, measured interleaved (batch 30)."""
+    main = r["faces"][0]["name"]
+    out = []
+    for face, dd in r["decoder"].items():
+        for t, rows in dd["by_threads"].items():
+            row = next((x for x in rows if x["batch"] == 30 and x.get("fast_graph_median_ms")), None)
+            if face != main and row is not None:
+                out.append(f"{face} {t} thread(s): {_f(row['median_ms'])} -> {_f(row['fast_graph_median_ms'])} ms "
+                           f"({row['median_ms'] / row['fast_graph_median_ms']:.2f}x)")
+    if not out:
+        return []
+    return [f"`ms` and `frames/s` are the face's decoder as it is used: the shipped graph for {main} (itself "
+            "exported as `FastS2D`), the plain `S2DDecoder` export for the other faces; `FastS2D frames/s` is "
+            "the same weights as `export.fast_graph.FastS2D`, timed interleaved with it. Plain export -> FastS2D "
+            "at batch 30: " + "; ".join(out) + "."]
+
+
 def write_report(r: dict, md: Path, img: Path) -> Path:
     """Write the page and its plots; returns the page path."""
     plots = _plots(r, img)
@@ -122,6 +140,7 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
                 L.append(f"| {face} | {t} | {row['batch']} | {_f(row['median_ms'], 2)} | {_f(row['frames_per_s'], 0)} | "
                          f"{_f(row['gflops'], 2)} | {_f(row['fraction_of_sgemm_peak'], 3)} | "
                          f"{_f(row.get('fast_graph_frames_per_s'), 0)} |")
+    L += ["", *_graph_speedups(r)]
     p = r["decoder_profile"]
     L += ["", f"![decoder throughput](img/{plots[0]})", "",
           f"Where the decoder's time goes (onnxruntime profiler, batch {p['batch']}, 1 thread, "
