@@ -16,6 +16,7 @@ trailing slash) that was not an input must exist: a snippet that says it writes 
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -44,6 +45,7 @@ def _bundled():
     return FaceMotion.load(threads=1)
 
 
+@functools.cache
 def _coma_standin(tmp: Path) -> tuple[Path, np.ndarray]:
     """A tiny CoMA layout (2 subjects x 2 expressions x 3 frames, 642 vertices, metres) and its landmarks."""
     from training.data.synth.coma_layout import write_coma_layout
