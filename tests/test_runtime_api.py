@@ -106,8 +106,13 @@ def test_mesh_input_units_and_topology(fm, tmp_path):
         fm.generate(["neutral", "lips_up"], mesh=Mesh(face.vertices, face.faces[:, ::-1]))
     bad = face.vertices.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(MeshError, match="NaN"):  # the class a NaN in a mesh file gets (issue 10 item 6)
         fm.generate(["neutral", "lips_up"], mesh=Mesh(bad, face.faces))
+    bad_file = tmp_path / "bad.obj"
+    bad_file.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in bad) +
+                        "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in face.faces))
+    with pytest.raises(MeshError, match="NaN"):
+        fm.generate(["neutral", "lips_up"], mesh=bad_file)
     with pytest.raises(MeshError):
         fm.generate(["neutral", "lips_up"], mesh=tmp_path / "missing.obj")
     with pytest.raises(InputError, match="units"):

@@ -29,7 +29,7 @@ import numpy as np
 from . import sphere
 from ._atomic import _parent_ready
 from .errors import InputError, OutputError
-from .mesh_io import Mesh, check_topology, read_mesh
+from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
@@ -49,13 +49,22 @@ def unit_scale(units: str) -> float:
         raise InputError(f"unknown units '{units}'; use one of {', '.join(UNITS)}") from None
 
 
-def finite(array, name: str, shape_tail: tuple[int, ...] | None = None) -> np.ndarray:
-    """``array`` as float64, rejecting NaN/inf and (optionally) a wrong trailing shape."""
-    a = np.asarray(array, dtype=np.float64)
+def finite(array, name: str, shape_tail: tuple[int, ...] | None = None, bound: float | None = None) -> np.ndarray:
+    """``array`` as float64, rejecting non-numbers, NaN/inf, values beyond ``bound`` and a wrong trailing shape."""
+    try:
+        a = np.asarray(array)
+    except (ValueError, TypeError):  # ragged nested lists
+        raise InputError(f"{name} must be a regular array of numbers") from None
+    if a.dtype.kind not in "biuf":
+        raise InputError(f"{name} must hold numbers, got {a.dtype}")
+    a = a.astype(np.float64)
     if shape_tail is not None and a.shape[a.ndim - len(shape_tail):] != shape_tail:
         raise InputError(f"{name} must have shape (..., {', '.join(map(str, shape_tail))}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InputError(f"{name} holds NaN or inf values; clean the input")
+    if bound is not None and a.size and np.abs(a).max() > bound:
+        raise InputError(f"{name} reaches {np.abs(a).max():.3g}, beyond {bound:.0e}; a face is about 200 mm "
+                         "across: check the units")
     return a
 
 
@@ -104,7 +113,7 @@ class FaceMotion:
         if mesh is None:
             return self.face
         m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
-        vertices = finite(m.vertices, "mesh vertices", (3,))
+        vertices = check_vertices(m.vertices, "mesh vertices").astype(np.float64)  # MeshError, as from a file
         dc = self.bundle.decoder_contract
         check_topology(m, dc.num_vertices, dc.topology_hash, what=f"mesh {mesh}" if not isinstance(mesh, Mesh)
                        else "the mesh")
@@ -120,6 +129,8 @@ class FaceMotion:
 
     def _z(self, count: int, seed: int | None) -> np.ndarray:
         dim = self.bundle.generator_contract.latent_dim
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise InputError(f"seed must be a non-negative integer (or None for a random one), got {seed!r}")
         return np.random.default_rng(seed).standard_normal((count, dim)).astype(np.float32)
 
     # ---------------------------------------------------------------------------------------- stages
@@ -268,12 +279,20 @@ class FaceMotion:
         ``target = lm + R (track - neutral) * scale(lm) / scale(neutral)``.
         """
         k = len(self.landmark_indices)
-        track = finite(source_track, "source track", (k, 3))
+        track = finite(source_track, "source track", (k, 3), bound=MAX_COORDINATE)
         if track.ndim != 3 or len(track) < 1:
             raise InputError(f"source track must have shape (T, {k}, 3), got {track.shape}")
         track = track * unit_scale(source_units)
-        src0 = track[0] if source_neutral is None else (
-            finite(source_neutral, "source neutral", (k, 3)).reshape(k, 3) * unit_scale(source_units))
+        if source_neutral is not None:
+            src0 = finite(source_neutral, "source neutral", (k, 3), bound=MAX_COORDINATE)
+            if src0.shape != (k, 3):
+                raise InputError(f"source neutral must have shape ({k}, 3), got {src0.shape}")
+            src0 = src0 * unit_scale(source_units)
+        else:
+            src0 = track[0]
+        if normalise(src0).scale.item() <= 1e-9 * max(1.0, float(np.abs(src0).max())):
+            raise InputError("the source neutral landmarks all coincide, so the source motion has no scale; "
+                             "give a track whose first frame (or 'neutral') is a face")
         lm = np.asarray(target_landmarks, dtype=np.float64)
         rot = _kabsch(src0, lm) if align else np.eye(3)
         track, src0 = track @ rot.T, src0 @ rot.T

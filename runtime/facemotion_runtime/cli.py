@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .errors import FaceMotionError, InputError
+from .errors import FaceMotionError, InputError, ModelError
+from .manifest import MANIFEST
 
 EXIT_USER_ERROR = 2
 PREVIEW_FPS = 15.0  # GIF frame rate at most (a GIF's delays are in 10 ms steps; browsers floor short ones)
@@ -39,8 +41,16 @@ def _output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preview", type=Path, default=None, help="also render a preview: .gif or .png sheet")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error (``facemotion: error: ...``, exit 2), like every other error."""
+
+    def error(self, message: str):
+        print(f"facemotion: error: {' '.join(message.split())} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(EXIT_USER_ERROR)
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="facemotion", description="4D facial expression generation (ONNX).")
+    ap = _Parser(prog="facemotion", description="4D facial expression generation (ONNX).")
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("labels", help="list the expression labels")
     _common(p)
@@ -61,24 +71,23 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _info(models: Path | None) -> None:
-    from .models import MANIFEST, file_status, find_models_dir, read_manifest
+def _info(models: Path | None, threads: int | None) -> None:
+    """Print the models folder after the checks ``generate`` runs (files, contracts, sessions)."""
+    from .models import REQUIRED, ModelBundle, file_status, find_models_dir, read_manifest
 
     directory = find_models_dir(models)
-    manifest = read_manifest(directory)
+    manifest = read_manifest(directory, REQUIRED)
+    files = manifest["files"]
+    status = {name: file_status(directory, name, entry) for name, entry in sorted(files.items())}
     print(f"models: {directory.resolve()}")
     print(f"manifest: {MANIFEST} format {manifest['format_version']}")
-    bad = []
-    for name, entry in sorted(manifest["files"].items()):
-        status = file_status(directory, name, entry)
-        bad += [name] if status != "ok" else []
-        print(f"  {name:16s} {entry.get('kind', '?'):9s} {entry.get('bytes', 0):>10,d} B  "
-              f"sha256 {entry.get('sha256', '')[:16]}  {status}")
+    for name, entry in sorted(files.items()):
+        print(f"  {name:16s} {entry.get('kind', '?'):9s} {entry['bytes']:>10,d} B  "
+              f"sha256 {entry['sha256'][:16]}  {status[name]}")
+    bad = [f"{name} {s}" for name, s in status.items() if s != "ok"]
     if bad:
-        raise FaceMotionError(f"model files failed verification: {', '.join(bad)}; reinstall or rebuild the models")
-    from .models import ModelBundle
-
-    b = ModelBundle(directory)
+        raise ModelError(f"model files failed verification: {', '.join(bad)}; reinstall or rebuild the models")
+    b = ModelBundle(directory, threads=threads).open()  # contracts, face, sessions: what generate checks
     dc, gc = b.decoder_contract, b.generator_contract
     print(f"topology: {dc.num_vertices} vertices, {len(b.face.faces)} triangles, hash {dc.topology_hash}, "
           f"{len(dc.landmarks)} landmarks")
@@ -109,7 +118,7 @@ def run(args: argparse.Namespace) -> None:
     from .api import FaceMotion
 
     if args.command == "info":
-        return _info(args.models)
+        return _info(args.models, args.threads)
     fm = FaceMotion.load(args.models, threads=args.threads)
     if args.command == "labels":
         print("\n".join(fm.labels))
@@ -140,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``facemotion``; returns (and exits with) the status code."""
     args = parser().parse_args(argv)
     try:
-        run(args)
+        with warnings.catch_warnings():  # numpy/trimesh warnings would break the one-line contract
+            warnings.simplefilter("ignore")
+            run(args)
     except FaceMotionError as exc:
         print(f"facemotion: error: {exc}", file=sys.stderr)
         raise SystemExit(EXIT_USER_ERROR) from None

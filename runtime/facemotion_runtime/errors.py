@@ -8,11 +8,18 @@ from __future__ import annotations
 
 
 class FaceMotionError(Exception):
-    """Base class of all user-facing facemotion errors."""
+    """Base class of all user-facing facemotion errors; its message is always one line.
+
+    Line breaks in the message (e.g. from an onnxruntime or numpy error quoted in it) are folded into
+    spaces, so a CLI or a log shows one line per error.
+    """
+
+    def __str__(self) -> str:
+        return " ".join(super().__str__().split())
 
 
 class MeshError(FaceMotionError):
-    """A mesh file is unreadable, empty, truncated, or holds NaN/inf coordinates."""
+    """A mesh (a file or an array) is unreadable, empty, truncated, or holds NaN/inf coordinates."""
 
 
 class TopologyError(FaceMotionError):
@@ -32,4 +39,4 @@ class OutputError(FaceMotionError):
 
 
 class InputError(FaceMotionError):
-    """An array argument has the wrong shape or holds NaN/inf."""
+    """An argument or a landmark-track source has the wrong type, shape or range, or holds NaN/inf."""

@@ -9,7 +9,9 @@ A *topology* is the vertex count plus the triangle list; :func:`faces_hash` name
 from __future__ import annotations
 
 import hashlib
+import io
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,9 +19,10 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .errors import MeshError, TopologyError
-from .ply_fast import read_binary_ply
+from .ply_fast import check_header, read_binary_ply
 
 MESH_SUFFIXES = (".obj", ".ply")
+MAX_COORDINATE = 1e7  # |x| beyond this (mm: 10 km) is a unit or export error
 
 
 @dataclass(frozen=True)
@@ -43,53 +46,104 @@ def faces_hash(faces: np.ndarray, num_vertices: int) -> str:
 
 
 def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
-    """Reject vertex arrays that are not (..., 3) or that hold NaN/inf."""
+    """Reject vertex arrays that are not numeric (..., N, 3), N > 0, or that hold NaN/inf or absurd values.
+
+    Every mesh -- read from a file or given as an array -- goes through here, so one problem gets one
+    :class:`MeshError`. Coordinates beyond :data:`MAX_COORDINATE` (in any unit) are refused: they are a
+    unit or export error, and their squares would overflow the normalisation to inf.
+    """
     v = np.asarray(vertices)
-    if v.ndim < 2 or v.shape[-1] != 3 or v.shape[-2] == 0:
-        raise MeshError(f"{where}: vertices must have shape (N, 3) with N > 0, got {v.shape}")
-    if not np.all(np.isfinite(v)):
+    if v.dtype.kind not in "iuf" or v.ndim < 2 or v.shape[-1] != 3 or v.shape[-2] == 0:
+        raise MeshError(f"{where}: vertices must be numbers of shape (N, 3) with N > 0, got {v.dtype} {v.shape}")
+    peak = max(float(v.max()), -float(v.min()))  # NaN propagates; no temporary of v's size
+    if not np.isfinite(peak):
         raise MeshError(f"{where}: vertices hold NaN or inf coordinates; fix or re-export the mesh")
+    if peak > MAX_COORDINATE:
+        raise MeshError(f"{where}: a coordinate reaches {peak:.3g}, beyond {MAX_COORDINATE:.0e}; "
+                        "a face is about 200 mm across: check the units or the export")
     return v
+
+
+def _regular_file(path: Path, what: str, error: type[Exception]) -> None:
+    """Raise ``error`` unless ``path`` is an existing regular file (a folder or device gets its own message)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{what} {path} does not exist; give the path of a file") from None
+    except OSError as exc:
+        raise error(f"{what} {path} cannot be read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{what} {path} is a folder, not a file; give the path of a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{what} {path} is not a regular file (a device, pipe or socket); give the path of a file")
 
 
 def read_mesh(path: str | os.PathLike) -> Mesh:
     """Read an OBJ or PLY file without reordering or merging vertices; faces are triangulated.
 
-    A binary triangle PLY as :func:`write_mesh` writes it (the bundled face) is read with numpy
-    (:mod:`~facemotion_runtime.ply_fast`); everything else goes through trimesh, imported only then.
+    The file is read once into memory and parsed by :func:`mesh_from_bytes`; nothing else is opened
+    (an OBJ's ``mtllib`` or a PLY's texture are never followed).
     """
     path = Path(path)
-    if not path.is_file():
-        raise MeshError(f"mesh file {path} does not exist; give the path of an .obj or .ply file")
+    _regular_file(path, "mesh file", MeshError)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path} is not an .obj or .ply file; convert the mesh to OBJ or PLY")
-    fast = read_binary_ply(path) if path.suffix.lower() == ".ply" else None
-    if fast is not None:
-        return _checked(path, *fast)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(f"mesh file {path} cannot be read ({exc.strerror})") from None
+    return mesh_from_bytes(data, str(path))
+
+
+def _obj_text(data: bytes) -> str:
+    """An OBJ's text: UTF-8 (with or without BOM), else Latin-1, which decodes any byte (OBJ numbers are ASCII)."""
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")
+
+
+def mesh_from_bytes(data: bytes, name: str) -> Mesh:
+    """Parse the bytes of an OBJ or PLY (the format from ``name``'s suffix) as :func:`read_mesh` does.
+
+    A binary triangle PLY as :func:`write_mesh` writes it (the bundled face) is read with numpy
+    (:mod:`~facemotion_runtime.ply_fast`); everything else goes through trimesh, imported only then,
+    from memory (so it resolves no other file).
+    """
+    suffix = Path(name).suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshError(f"{name} is not an .obj or .ply file; convert the mesh to OBJ or PLY")
+    if suffix == ".ply":
+        check_header(data, name)
+        fast = read_binary_ply(data)
+        if fast is not None:
+            return _checked(name, *fast)
     import trimesh
 
     try:
-        loaded = trimesh.load(path, process=False, maintain_order=True, skip_materials=True)
+        stream = io.StringIO(_obj_text(data)) if suffix == ".obj" else io.BytesIO(data)
+        loaded = trimesh.load(stream, file_type=suffix[1:], process=False, maintain_order=True,
+                              skip_materials=True)
         if isinstance(loaded, trimesh.Scene):
             geoms = list(loaded.geometry.values())
             loaded = geoms[0] if len(geoms) == 1 else (trimesh.util.concatenate(geoms) if geoms else None)
-    except Exception as exc:  # trimesh raises many types for malformed files
-        raise MeshError(f"{path} could not be read as a mesh ({type(exc).__name__}: {exc}); "
+        vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
+        faces = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64)
+    except Exception as exc:  # trimesh raises many types for malformed files (MemoryError included)
+        raise MeshError(f"{name} could not be read as a mesh ({type(exc).__name__}: {exc}); "
                         "check that the file is a complete OBJ/PLY") from None
-    vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64)
-    return _checked(path, vertices, faces)
+    return _checked(name, vertices, faces)
 
 
-def _checked(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
+def _checked(name: str, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     """The read arrays as a :class:`Mesh`, after the checks every reader shares."""
     if len(vertices) == 0:
-        raise MeshError(f"{path} holds no vertices: it could not be read as a mesh; check that it is a complete OBJ/PLY")
-    check_vertices(vertices, str(path))
-    if faces.ndim != 2 or len(faces) == 0:
-        raise MeshError(f"{path} holds no faces; facemotion needs a surface mesh, not a point cloud")
+        raise MeshError(f"{name} holds no vertices: it could not be read as a mesh; check that it is a complete OBJ/PLY")
+    check_vertices(vertices, name)
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise MeshError(f"{name} holds no faces; facemotion needs a surface mesh, not a point cloud")
     if faces.min() < 0 or faces.max() >= len(vertices):
-        raise MeshError(f"{path} has face indices outside its {len(vertices)} vertices; the file is corrupt")
+        raise MeshError(f"{name} has face indices outside its {len(vertices)} vertices; the file is corrupt")
     return Mesh(vertices, faces)
 
 

@@ -7,136 +7,41 @@ and ``manifest.json``::
      "files": {"generator.onnx": {"kind": "generator", "sha256": "...", "bytes": 123, "metadata": {...}},
                "decoder.onnx": {...}, "face.ply": {"kind": "face", "sha256": "...", "bytes": 456}}}
 
-``metadata`` mirrors each ONNX model's ``metadata_props`` (string -> string; values are JSON). Every file
-is checked against its sha256 and size when the bundle loads, so a missing, truncated or tampered file
-raises :class:`~facemotion_runtime.errors.ModelError` naming it. Sessions are created lazily.
-
-Contract keys (``export.metadata`` writes them, this module reads them):
-
-* all: ``format_version`` (int), ``kind`` ('generator' | 'decoder'), ``units`` ('mm'),
-  ``training_data``, ``training_command`` (str).
-* generator: ``labels`` (list[str], index = label id), ``frames`` (30; the SRVF has frames-1 samples),
-  ``num_landmarks`` (68), ``latent_dim`` (128), ``normalisation`` (:data:`NORMALISATION`),
-  ``amplitude`` (:data:`AMPLITUDE`), ``prototypes`` (labels x 68 x 3: each label's apex landmark
-  displacement from neutral in the normalised frame of the neutral landmarks).
-* decoder: ``num_vertices``, ``topology_hash`` (:func:`~facemotion_runtime.mesh_io.faces_hash`),
-  ``landmarks`` (68 vertex indices), ``normalisation`` (:data:`DECODER_IO`).
+``metadata`` mirrors each ONNX model's ``metadata_props`` (string -> string; values are JSON). A models
+folder is user input: :mod:`~facemotion_runtime.manifest` checks the manifest's schema and file names
+(plain names inside the folder only) and every file's size and sha256 on the bytes that are then
+parsed; :mod:`~facemotion_runtime.contracts` type-checks the metadata; the sessions
+(:mod:`~facemotion_runtime.session`, created lazily, or all at once by :meth:`ModelBundle.open`)
+check the ONNX files against that metadata and the input/output contract. Each problem raises
+:class:`~facemotion_runtime.errors.ModelError` naming the file and the fix.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from .errors import ModelError
-from .mesh_io import Mesh, read_mesh
+from . import contracts
+from .contracts import (
+    DecoderContract,
+    GeneratorContract,
+    decoder_io,
+    generator_io,
+    parse_decoder,
+    parse_generator,
+)
+from .errors import MeshError, ModelError
+from .manifest import MANIFEST, file_status, read_manifest, read_verified, sha256_file
+from .mesh_io import Mesh, mesh_from_bytes
 from .session import OnnxModel
 
-FORMAT_VERSION = 1
-MANIFEST = "manifest.json"
 GENERATOR_FILE = "generator.onnx"
 DECODER_FILE = "decoder.onnx"
 FACE_FILE = "face.ply"
 REQUIRED = (GENERATOR_FILE, DECODER_FILE, FACE_FILE)
-NORMALISATION = "reference-landmarks-centred-unit-frobenius"
-AMPLITUDE = "curve-length-of-normalised-track"
-DECODER_IO = "landmark-displacement-mm-to-vertex-displacement-mm"
 MODELS_ENV = "FACEMOTION_MODELS"
-
-
-@dataclass(frozen=True)
-class GeneratorContract:
-    """What the generator expects and returns (from its metadata)."""
-
-    labels: list[str]
-    frames: int
-    num_landmarks: int
-    latent_dim: int
-    prototypes: np.ndarray  # (L, 68, 3) normalised apex displacement per label
-    training_data: str
-    training_command: str
-
-    def label_index(self, label: str) -> int:
-        from .errors import LabelError
-
-        try:
-            return self.labels.index(label)
-        except ValueError:
-            raise LabelError(f"unknown label '{label}'; valid labels: {', '.join(self.labels)}") from None
-
-
-@dataclass(frozen=True)
-class DecoderContract:
-    """What the decoder expects and returns (from its metadata)."""
-
-    num_vertices: int
-    topology_hash: str
-    landmarks: np.ndarray  # (68,) int64 vertex indices
-    training_data: str
-    training_command: str
-
-
-def _get(meta: dict[str, str], key: str, name: str):
-    if key not in meta:
-        raise ModelError(f"{name} has no '{key}' in its metadata; it was not exported by facemotion's export")
-    try:
-        return json.loads(meta[key])
-    except json.JSONDecodeError:
-        raise ModelError(f"{name}: metadata '{key}' is not valid JSON; re-export the model") from None
-
-
-def _check_common(meta: dict[str, str], name: str, kind: str) -> None:
-    version = _get(meta, "format_version", name)
-    if version != FORMAT_VERSION:
-        raise ModelError(f"{name} has model format version {version}, this facemotion-runtime reads "
-                         f"version {FORMAT_VERSION}; upgrade facemotion-runtime or re-export the model")
-    if _get(meta, "kind", name) != kind:
-        raise ModelError(f"{name} is a '{_get(meta, 'kind', name)}' model, expected a '{kind}'")
-    if _get(meta, "units", name) != "mm":
-        raise ModelError(f"{name} works in '{_get(meta, 'units', name)}', facemotion needs 'mm'")
-
-
-def parse_generator(meta: dict[str, str], name: str = GENERATOR_FILE) -> GeneratorContract:
-    """Read and check a generator's metadata contract."""
-    _check_common(meta, name, "generator")
-    for key, want in (("normalisation", NORMALISATION), ("amplitude", AMPLITUDE)):
-        if _get(meta, key, name) != want:
-            raise ModelError(f"{name} uses {key} '{_get(meta, key, name)}', this runtime implements '{want}'")
-    labels = [str(s) for s in _get(meta, "labels", name)]
-    k = int(_get(meta, "num_landmarks", name))
-    protos = np.asarray(_get(meta, "prototypes", name), dtype=np.float64)
-    if protos.shape != (len(labels), k, 3):
-        raise ModelError(f"{name}: prototypes have shape {protos.shape}, expected ({len(labels)}, {k}, 3)")
-    return GeneratorContract(labels, int(_get(meta, "frames", name)), k, int(_get(meta, "latent_dim", name)),
-                             protos, str(_get(meta, "training_data", name)),
-                             str(_get(meta, "training_command", name)))
-
-
-def parse_decoder(meta: dict[str, str], name: str = DECODER_FILE) -> DecoderContract:
-    """Read and check a decoder's metadata contract."""
-    _check_common(meta, name, "decoder")
-    if _get(meta, "normalisation", name) != DECODER_IO:
-        raise ModelError(f"{name} maps '{_get(meta, 'normalisation', name)}', this runtime expects '{DECODER_IO}'")
-    landmarks = np.asarray(_get(meta, "landmarks", name), dtype=np.int64)
-    n = int(_get(meta, "num_vertices", name))
-    if landmarks.ndim != 1 or landmarks.min(initial=0) < 0 or landmarks.max(initial=0) >= n:
-        raise ModelError(f"{name}: landmark indices do not fit its {n} vertices; re-export the model")
-    return DecoderContract(n, str(_get(meta, "topology_hash", name)), landmarks,
-                           str(_get(meta, "training_data", name)), str(_get(meta, "training_command", name)))
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file, read in 1 MiB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+FORMAT_VERSION, NORMALISATION = contracts.FORMAT_VERSION, contracts.NORMALISATION
+AMPLITUDE, DECODER_IO = contracts.AMPLITUDE, contracts.DECODER_IO
 
 
 def candidate_dirs() -> list[Path]:
@@ -150,7 +55,9 @@ def find_models_dir(models_dir: str | os.PathLike | None = None) -> Path:
     """The models folder: ``models_dir`` if given, else the first candidate holding a manifest."""
     if models_dir is not None:
         path = Path(models_dir)
-        if not (path / MANIFEST).is_file():
+        if path.exists() and not path.is_dir():
+            raise ModelError(f"{path} is not a folder; give the models folder (it holds {MANIFEST})")
+        if not (path / MANIFEST).exists():
             raise ModelError(f"{path} holds no {MANIFEST}; give a folder built by export.build_default_models")
         return path
     for path in candidate_dirs():
@@ -160,62 +67,34 @@ def find_models_dir(models_dir: str | os.PathLike | None = None) -> Path:
                      "); reinstall facemotion-runtime or give --models DIR")
 
 
-def read_manifest(directory: Path) -> dict:
-    """Load and sanity-check ``manifest.json``."""
-    try:
-        manifest = json.loads((directory / MANIFEST).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ModelError(f"{directory / MANIFEST} is unreadable ({exc}); rebuild or reinstall the models") from None
-    if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
-        raise ModelError(f"{directory / MANIFEST} has format version "
-                         f"{manifest.get('format_version') if isinstance(manifest, dict) else '?'}, "
-                         f"expected {FORMAT_VERSION}; upgrade facemotion-runtime or rebuild the models")
-    files = manifest.get("files", {})
-    for name in REQUIRED:
-        if name not in files:
-            raise ModelError(f"{directory / MANIFEST} does not list {name}; rebuild the models")
-    return manifest
-
-
-def file_status(directory: Path, name: str, entry: dict) -> str:
-    """'ok', 'missing', 'truncated' (size differs) or 'modified' (sha256 differs)."""
-    path = directory / name
-    if not path.is_file():
-        return "missing"
-    if path.stat().st_size != int(entry.get("bytes", -1)):
-        return "truncated"
-    return "ok" if sha256_file(path) == entry.get("sha256") else "modified"
-
-
 def verify_file(directory: Path, name: str, entry: dict) -> None:
-    """Raise :class:`ModelError` naming ``name`` unless it matches its manifest entry."""
-    status = file_status(directory, name, entry)
-    fix = "reinstall facemotion-runtime or rebuild the models (python -m export.build_default_models)"
-    if status == "missing":
-        raise ModelError(f"model file {name} is missing from {directory}; {fix}")
-    if status == "truncated":
-        raise ModelError(f"model file {name} is truncated or resized ({(directory / name).stat().st_size} "
-                         f"bytes, manifest says {entry.get('bytes')}); {fix}")
-    if status == "modified":
-        raise ModelError(f"model file {name} does not match its sha256 in {MANIFEST} (tampered or "
-                         f"corrupt); {fix}")
+    """Raise :class:`ModelError` naming ``name`` unless it matches its (schema-checked) manifest entry."""
+    read_verified(directory, name, entry)
 
 
 class ModelBundle:
-    """A verified models folder: contracts, the default face, and lazy ONNX sessions."""
+    """A verified models folder: contracts, the default face, and lazy ONNX sessions.
+
+    Construction reads nothing outside ``directory``, checks every listed file's size and sha256, the
+    contracts and the face; :meth:`open` also opens (and checks) both sessions, as the first run would.
+    """
 
     def __init__(self, directory: str | os.PathLike, providers: list[str] | None = None,
                  threads: int | None = None):
         self.directory = Path(directory)
-        self.manifest = read_manifest(self.directory)
+        self.manifest = read_manifest(self.directory, REQUIRED)
         files = self.manifest["files"]
-        for name, entry in files.items():
-            verify_file(self.directory, name, entry)
+        for name in sorted(set(files) - {FACE_FILE}):
+            verify_file(self.directory, name, files[name])
+        face_bytes = read_verified(self.directory, FACE_FILE, files[FACE_FILE])
         gen_meta = files[GENERATOR_FILE].get("metadata", {})
         dec_meta = files[DECODER_FILE].get("metadata", {})
-        self.generator_contract = parse_generator(gen_meta)
-        self.decoder_contract = parse_decoder(dec_meta)
-        self.face: Mesh = read_mesh(self.directory / FACE_FILE)
+        self.generator_contract = parse_generator(gen_meta, GENERATOR_FILE)
+        self.decoder_contract = parse_decoder(dec_meta, DECODER_FILE)
+        try:
+            self.face: Mesh = mesh_from_bytes(face_bytes, FACE_FILE)
+        except MeshError as exc:
+            raise ModelError(f"the models' {exc}; rebuild the models") from None
         dc = self.decoder_contract
         if len(self.face.vertices) != dc.num_vertices or self.face.topology_hash != dc.topology_hash:
             raise ModelError(f"{FACE_FILE} is not in the decoder's topology ({len(self.face.vertices)} vertices, "
@@ -223,15 +102,28 @@ class ModelBundle:
         if len(dc.landmarks) != self.generator_contract.num_landmarks:
             raise ModelError(f"the decoder has {len(dc.landmarks)} landmarks, the generator "
                              f"{self.generator_contract.num_landmarks}; rebuild the models together")
-        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, threads, gen_meta)
-        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, threads, dec_meta)
+        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, threads, gen_meta,
+                                   entry=files[GENERATOR_FILE], io=generator_io(self.generator_contract))
+        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, threads, dec_meta,
+                                 entry=files[DECODER_FILE], io=decoder_io(dc))
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, providers: list[str] | None = None,
              threads: int | None = None) -> ModelBundle:
-        """Find (see :func:`find_models_dir`), verify and open a models folder."""
+        """Find (see :func:`find_models_dir`) and verify a models folder; sessions open on first use."""
         return cls(find_models_dir(models_dir), providers, threads)
+
+    def open(self) -> ModelBundle:
+        """Open and check both sessions now (what ``facemotion info`` and the first run do)."""
+        _ = self.generator.session, self.decoder.session
+        return self
 
     @property
     def labels(self) -> list[str]:
         return list(self.generator_contract.labels)
+
+
+__all__ = ["AMPLITUDE", "DECODER_FILE", "DECODER_IO", "FACE_FILE", "FORMAT_VERSION", "GENERATOR_FILE",
+           "MANIFEST", "NORMALISATION", "REQUIRED", "DecoderContract", "GeneratorContract", "ModelBundle",
+           "candidate_dirs", "file_status", "find_models_dir", "parse_decoder", "parse_generator",
+           "read_manifest", "sha256_file", "verify_file"]

@@ -7,6 +7,11 @@ all triangles. :func:`read_binary_ply` reads exactly that with two ``np.frombuff
 ``None`` for anything else (ASCII, big-endian, other elements, polygons, truncated data), so the caller
 falls back to trimesh. This keeps ``import trimesh`` (which pulls in scipy, ~1 s) off the cold start.
 Vertices come back float64 (N, 3) in the file's units, faces int64 (F, 3).
+
+:func:`check_header` runs first on every PLY (ours or not): it refuses, with a one-line
+:class:`~facemotion_runtime.errors.MeshError`, a header that declares one property twice or more
+elements than the file's bytes can hold (a truncated file, or a header claiming 1e12 vertices), so no
+reader allocates for counts the file cannot back.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+
+from .errors import MeshError
 
 _SCALARS = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
             "ushort": "<u2", "uint16": "<u2", "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
@@ -37,9 +44,42 @@ def _header(data: bytes) -> tuple[list[list[str]], int] | None:
     return [w for w in lines if w and w[0] not in ("comment", "obj_info")], end + len(_END)
 
 
-def read_binary_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(vertices (N, 3) float64, faces (F, 3) int64)`` of a binary little-endian triangle PLY, else ``None``."""
-    data = Path(path).read_bytes()
+_ASCII_MIN = 2  # bytes of the shortest ASCII value: a digit and a separator
+
+
+def check_header(data: bytes, name: str) -> None:
+    """Refuse a PLY whose header repeats a property or declares more elements than the body can hold."""
+    parsed = _header(data)
+    if parsed is None:
+        return  # not a header we can read: trimesh reports it
+    lines, body = parsed
+    fmt = lines[1][1] if len(lines) > 1 and len(lines[1]) > 1 and lines[1][0] == "format" else "?"
+    need, count, size, element, seen = 0, 0, 0, None, set()
+    for words in lines[2:] + [["element", "<end>", "0"]]:
+        if words[0] == "element" and len(words) == 3:
+            if element is not None:
+                need += count * max(size, 1)
+            element, seen, size = words[1], set(), 0
+            count = int(words[2]) if words[2].isdigit() else 0
+        elif words[0] == "property" and element is not None and len(words) >= 3:
+            prop = words[-1]
+            if prop in seen:
+                raise MeshError(f"{name}: its PLY header declares the {element} property '{prop}' twice; "
+                                "fix the exporter or re-export the mesh")
+            seen.add(prop)
+            kind = words[2] if words[1] == "list" and len(words) == 5 else words[1]
+            size += _ASCII_MIN if fmt == "ascii" else np.dtype(_SCALARS.get(kind, "u1")).itemsize
+    if need > len(data) - body:
+        raise MeshError(f"{name}: its PLY header declares elements needing at least {need} bytes, but the file "
+                        f"holds {len(data) - body} after the header; the file is truncated or its header is wrong")
+
+
+def read_binary_ply(source: bytes | str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(vertices (N, 3) float64, faces (F, 3) int64)`` of a binary little-endian triangle PLY, else ``None``.
+
+    ``source`` is the file's bytes or its path.
+    """
+    data = source if isinstance(source, bytes) else Path(source).read_bytes()
     parsed = _header(data)
     if parsed is None:
         return None
@@ -57,7 +97,7 @@ def read_binary_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | 
     if [e[0] for e in elements] != ["vertex", "face"] or elements[1][2] != [_FACE]:
         return None
     (_, nv, vprops), (_, nf, _) = elements
-    if any(len(p) != 2 or p[0] not in _SCALARS for p in vprops):
+    if any(len(p) != 2 or p[0] not in _SCALARS for p in vprops) or len({p[1] for p in vprops}) != len(vprops):
         return None
     vdt = np.dtype([(p[1], _SCALARS[p[0]]) for p in vprops])
     if vdt.names is None or not {"x", "y", "z"} <= set(vdt.names):

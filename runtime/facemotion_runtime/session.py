@@ -1,9 +1,21 @@
-"""A thin onnxruntime session layer: one lazily created session per model file.
+"""A thin onnxruntime session layer: one lazily created, contract-checked session per model file.
 
 :class:`OnnxModel` builds its ``onnxruntime.InferenceSession`` on first use (under a lock, so two threads
 never build it twice) with explicit execution ``providers`` (default ``["CPUExecutionProvider"]``) and
-``intra_op_num_threads`` (default :func:`facemotion_runtime.threads.default_threads`).
-``InferenceSession.run`` is thread-safe, so one session serves every thread.
+``intra_op_num_threads`` (default :func:`facemotion_runtime.threads.default_threads`, at most
+:data:`MAX_THREADS`). ``InferenceSession.run`` is thread-safe, so one session serves every thread.
+
+Opening a session (each step a :class:`~facemotion_runtime.errors.ModelError` naming the file):
+
+1. the file is read once into memory and, given its manifest entry, its size and sha256 are checked
+   (:func:`~facemotion_runtime.manifest.read_verified`) -- onnxruntime parses those bytes, never the path;
+2. a model whose tensors use ONNX *external data* is refused (:mod:`~facemotion_runtime.onnx_scan`):
+   such data would be outside the sha256 check, and a model loaded from bytes never resolves a path;
+3. the model's ``metadata_props`` must equal the manifest's copy, and its inputs and outputs (names,
+   element types, ranks and fixed dimensions) the contract's (:mod:`~facemotion_runtime.contracts`).
+
+:meth:`OnnxModel.run` turns onnxruntime's run-time errors into :class:`ModelError` and checks the
+outputs' shapes (against the batch of the first input) and that they are finite.
 """
 
 from __future__ import annotations
@@ -14,10 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError
+from .errors import InputError, ModelError
+from .manifest import read_verified
+from .onnx_scan import external_tensors
 from .threads import default_threads
 
 DEFAULT_PROVIDERS = ("CPUExecutionProvider",)
+MAX_THREADS = 1024
+FIX = "reinstall facemotion-runtime or rebuild the models"
+
+
+def check_threads(threads: int | None) -> int:
+    """``threads`` (``None``: the default) as an int in [1, :data:`MAX_THREADS`], else :class:`InputError`."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= threads <= MAX_THREADS:
+        raise InputError(f"threads must be an integer from 1 to {MAX_THREADS}, got {threads!r}")
+    return int(threads)
 
 
 def session_options(threads: int | None = None):
@@ -25,35 +50,66 @@ def session_options(threads: int | None = None):
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
-    opts.intra_op_num_threads = int(threads) if threads else default_threads()
+    opts.intra_op_num_threads = check_threads(threads or None)
     opts.inter_op_num_threads = 1
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     opts.log_severity_level = 3
     return opts
 
 
+def _first_line(exc: BaseException, limit: int = 300) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _check_io(name: str, kind: str, found, specs) -> None:
+    """Compare a session's ``get_inputs()``/``get_outputs()`` with the contract's specs."""
+    got = [(a.name, a.type, tuple(a.shape)) for a in found]
+    if [g[0] for g in got] != [s[0] for s in specs]:
+        raise ModelError(f"{name} has {kind} {[g[0] for g in got]}, the contract says {[s[0] for s in specs]}; {FIX}")
+    for (arg, typ, shape), (_, want_type, want_shape) in zip(got, specs):
+        fixed_ok = all(w is None or not isinstance(d, int) or d == w for d, w in zip(shape, want_shape))
+        if typ != want_type or len(shape) != len(want_shape) or not fixed_ok:
+            raise ModelError(f"{name}: {kind[:-1]} '{arg}' is {typ} {list(shape)}, the contract (its metadata) "
+                             f"says {want_type} {['batch' if w is None else w for w in want_shape]}; {FIX}")
+
+
 class OnnxModel:
-    """An ONNX model file and its (lazy) inference session."""
+    """An ONNX model file and its (lazy) inference session.
+
+    ``entry`` is the file's manifest entry (sha256 and size, checked on the bytes that are parsed);
+    ``expected_metadata`` the manifest's copy of its metadata; ``io`` the contract's
+    ``(inputs, outputs)`` (:func:`~facemotion_runtime.contracts.generator_io`). Each is checked if given.
+    """
 
     def __init__(self, path: str | Path, providers: Sequence[str] | None = None, threads: int | None = None,
-                 expected_metadata: dict[str, str] | None = None):
+                 expected_metadata: dict[str, str] | None = None, *, entry: dict | None = None,
+                 io: tuple[list, list] | None = None):
         self.path = Path(path)
         self.expected_metadata = expected_metadata
+        self.entry = entry
+        self.io = io
         self.providers = list(providers or DEFAULT_PROVIDERS)
-        self.threads = int(threads) if threads else default_threads()
-        if self.threads < 1:
-            raise ModelError(f"threads must be >= 1, got {threads}")
+        self.threads = check_threads(threads or None)
         self._session = None
         self._lock = threading.Lock()
 
     @property
     def session(self):
-        """The ``onnxruntime.InferenceSession``, created on first access."""
+        """The ``onnxruntime.InferenceSession``, created (and checked) on first access."""
         if self._session is None:
             with self._lock:
                 if self._session is None:
                     self._session = self._create()
         return self._session
+
+    def _read(self) -> bytes:
+        if self.entry is not None:
+            return read_verified(self.path.parent, self.path.name, self.entry)
+        try:
+            return self.path.read_bytes()
+        except OSError as exc:
+            raise ModelError(f"{self.path} cannot be read ({exc.strerror}); {FIX}") from None
 
     def _create(self):
         import onnxruntime as ort
@@ -63,17 +119,29 @@ class OnnxModel:
         if missing:
             raise ModelError(f"execution provider(s) {', '.join(missing)} are not available in this "
                              f"onnxruntime; choose from {', '.join(available)}")
+        name = self.path.name
+        data = self._read()
         try:
-            session = ort.InferenceSession(str(self.path), sess_options=session_options(self.threads),
+            external = external_tensors(data)
+        except ValueError as exc:
+            raise ModelError(f"{name} is not a valid ONNX model ({exc}); {FIX}") from None
+        if external:
+            raise ModelError(f"{name} keeps tensors ({', '.join(external[:3])}) in external data files, which "
+                             "facemotion does not load; re-export it as one file (onnx.save_model without "
+                             "save_as_external_data)")
+        try:
+            session = ort.InferenceSession(data, sess_options=session_options(self.threads),
                                            providers=self.providers)
         except Exception as exc:  # onnxruntime raises its own exception types
-            raise ModelError(f"{self.path.name} could not be loaded by onnxruntime ({exc}); "
-                             "reinstall facemotion-runtime or rebuild the models") from None
+            raise ModelError(f"{name} could not be loaded by onnxruntime ({_first_line(exc)}); {FIX}") from None
         if self.expected_metadata is not None:
             found = dict(session.get_modelmeta().custom_metadata_map)
             if found != self.expected_metadata:
-                raise ModelError(f"{self.path.name}: its metadata does not match manifest.json; "
+                raise ModelError(f"{name}: its metadata does not match manifest.json; "
                                  "rebuild the manifest (export.manifest) or reinstall the models")
+        if self.io is not None:
+            _check_io(name, "inputs", session.get_inputs(), self.io[0])
+            _check_io(name, "outputs", session.get_outputs(), self.io[1])
         return session
 
     @property
@@ -82,5 +150,21 @@ class OnnxModel:
         return dict(self.session.get_modelmeta().custom_metadata_map)
 
     def run(self, outputs: Sequence[str] | None, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
-        """Run the session; thread-safe."""
-        return self.session.run(None if outputs is None else list(outputs), feeds)
+        """Run the session (thread-safe); onnxruntime errors and malformed outputs raise :class:`ModelError`."""
+        session = self.session
+        try:
+            result = session.run(None if outputs is None else list(outputs), feeds)
+        except MemoryError:
+            raise
+        except Exception as exc:  # InvalidArgument, Fail, RuntimeException, ... from onnxruntime
+            raise ModelError(f"{self.path.name} failed when run by onnxruntime ({_first_line(exc)}); {FIX}") from None
+        if self.io is not None and outputs is None:
+            batch = len(next(iter(feeds.values()))) if feeds else None
+            for value, (arg, _, shape) in zip(result, self.io[1]):
+                want = tuple(batch if w is None else w for w in shape)
+                if value.shape != want:
+                    raise ModelError(f"{self.path.name} returned '{arg}' of shape {value.shape}, the contract "
+                                     f"says {want}; {FIX}")
+                if not np.all(np.isfinite(value)):
+                    raise ModelError(f"{self.path.name} returned NaN or inf in '{arg}'; {FIX}")
+        return result

@@ -78,14 +78,17 @@ def _orthogonal_direction(p: np.ndarray) -> np.ndarray:
 def log_map(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``log_p(q) = theta / sin(theta) (q - cos(theta) p)`` (eq. 3), a tangent vector at ``p``.
 
-    ``log_p(p) = 0``. For ``q = -p`` a fixed direction of length pi is returned.
+    ``log_p(p) = 0``. For ``q = -p`` a fixed direction of length pi is returned. Near ``-p`` the
+    difference ``w = q - <p,q> p`` is tiny and rounding leaves it a component along ``p`` (up to 40% of
+    it 1e-15 from ``-p``), so ``w`` is projected onto the tangent space again and scaled to length theta.
     """
     p = np.asarray(p, dtype=np.float64)
     p, q = np.broadcast_arrays(p, np.asarray(q, dtype=np.float64))
     theta, w, s = _angle_parts(p, q)
-    scale = np.divide(theta, s, out=np.ones_like(theta), where=s > 0)
-    v = _b(scale) * w
-    antipodal = (s <= 1e-15) & (theta > np.pi / 2)
+    w = to_tangent(p, w)
+    n = norm(w)
+    v = _b(np.divide(theta, n, out=np.zeros_like(theta), where=n > 0)) * w
+    antipodal = ((s <= 1e-15) | (n <= 1e-15)) & (theta > np.pi / 2)
     if np.any(antipodal):
         v = np.where(_b(antipodal), np.pi * _orthogonal_direction(p), v)
     return v
