@@ -95,3 +95,17 @@ def test_antipodal_and_degenerate_give_no_nan():
     q = sphere.normalise_point(p + 1e-9 * _point(7))
     assert np.all(np.isfinite(sphere.log_map(p, q)))
     assert sphere.distance(p, q) < 1e-8
+
+
+def test_log_stays_tangent_near_the_antipode():
+    """Within 1e-12 of -p, log_p(q) is tangent at p and has length d(p, q) (issue 11; 0.39 before the fix)."""
+    worst, rng = 0.0, np.random.default_rng(5)
+    for seed in range(60):
+        p = _point(seed)
+        for eps in (1e-15, 1e-14, 1e-13, 1e-12):
+            d = sphere.to_tangent(p, rng.normal(size=p.shape))
+            q = sphere.normalise_point(-p + eps * d / sphere.norm(d))
+            v = sphere.log_map(p, q)
+            worst = max(worst, float(abs(sphere.inner(p, v)) / sphere.norm(v)))
+            assert abs(sphere.norm(v) - sphere.distance(p, q)) < 1e-9
+    assert worst < 1e-9, worst

@@ -123,6 +123,7 @@ def run(args: argparse.Namespace) -> None:
     if args.command == "labels":
         print("\n".join(fm.labels))
         return
+    fm.bundle.open()  # check both sessions against their contracts before any work (as `info` does)
     _check_preview(args.preview)
     if args.command == "generate":
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]

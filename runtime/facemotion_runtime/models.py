@@ -21,6 +21,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from . import contracts
 from .contracts import (
     DecoderContract,
@@ -114,8 +116,15 @@ class ModelBundle:
         return cls(find_models_dir(models_dir), providers, threads)
 
     def open(self) -> ModelBundle:
-        """Open and check both sessions now (what ``facemotion info`` and the first run do)."""
-        _ = self.generator.session, self.decoder.session
+        """Open both sessions and run each once on a minimal input, checking what every run checks.
+
+        ``facemotion info`` and ``generate``/``transfer`` call this before any work, so a model that
+        fails its contract only when run is refused up front.
+        """
+        gc = self.generator_contract
+        self.generator.run(None, {"z": np.zeros((1, gc.latent_dim), np.float32),
+                                  "start": np.zeros(1, np.int64), "end": np.zeros(1, np.int64)})
+        self.decoder.run(None, {"landmark_displacement": np.zeros((1, gc.num_landmarks, 3), np.float32)})
         return self
 
     @property
