@@ -290,7 +290,7 @@ class FaceMotion:
             src0 = src0 * unit_scale(source_units)
         else:
             src0 = track[0]
-        if normalise(src0).scale.item() <= 1e-9 * max(1.0, float(np.abs(src0).max())):
+        if np.linalg.norm(src0 - src0.mean(0)) <= 1e-9 * max(1.0, float(np.abs(src0).max())):
             raise InputError("the source neutral landmarks all coincide, so the source motion has no scale; "
                              "give a track whose first frame (or 'neutral') is a face")
         lm = np.asarray(target_landmarks, dtype=np.float64)

@@ -45,9 +45,13 @@ def _header(fh) -> tuple[tuple[int, ...], np.dtype]:
 
 def load_arrays(path: str | os.PathLike, keys: tuple[str, ...] | None = None, *,
                 error: type[FaceMotionError] = InputError,
-                max_bytes: int = MAX_ARRAY_BYTES) -> dict[str, np.ndarray]:
-    """The arrays ``keys`` (default: all) of the ``.npz`` at ``path`` that it holds, size-checked first."""
+                max_bytes: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` (default: all) of the ``.npz`` at ``path`` that it holds, size-checked first.
+
+    ``max_bytes`` bounds each array (default :data:`MAX_ARRAY_BYTES`).
+    """
     path = Path(path)
+    max_bytes = MAX_ARRAY_BYTES if max_bytes is None else max_bytes
     try:
         with open(path, "rb") as fh:
             magic = fh.read(6)
