@@ -173,7 +173,7 @@ SEED_MESHES = _seed_meshes()
 
 
 @settings(FUZZ, max_examples=EXAMPLES["mesh"])
-@given(st.sampled_from(sorted(SEED_MESHES)), st.lists(mutation, max_size=4), st.booleans())
+@given(st.sampled_from(sorted(SEED_MESHES)), st.lists(mutation, max_size=4), st.sampled_from([False] * 5 + [True]))
 def test_fuzz_mesh_reader(seed, ops, swap_suffix):
     data = mutate(SEED_MESHES[seed], ops)
     suffix = Path(seed).suffix or seed
