@@ -229,3 +229,19 @@ def test_warnings_never_reach_stderr(capsys, monkeypatch):
     monkeypatch.setattr(cli, "run", noisy)
     code, err = run_cli(capsys, "labels")
     assert_one_line_error(code, err, "the problem and its fix")
+
+
+def test_real_process_stderr_is_one_line(models, tmp_path):
+    """The same checks in a real ``facemotion`` process (no pytest warning filters or capture)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo / "runtime"), str(repo)]))
+    for extra, needle in ((["--threads", "99999999999999999999", "--mesh", "/dev/null"], "threads"),):
+        res = subprocess.run([sys.executable, "-m", "facemotion_runtime", "generate", "--models", str(models),
+                              "--sequence", "neutral,eyebrow", "--out", str(tmp_path / "o.npz"), *extra],
+                             capture_output=True, text=True, env=env, timeout=120)
+        assert_one_line_error(res.returncode, res.stderr, needle)
