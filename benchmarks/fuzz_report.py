@@ -34,7 +34,8 @@ def run_fuzz() -> tuple[dict, float]:
         env = dict(os.environ, FACEMOTION_FUZZ_REPORT=str(report))
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(REPO / "runtime"), env.get("PYTHONPATH", "")])
         t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+        res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k",
+                              "not reliability_doc",  # that test checks what this script publishes
                               str(REPO / "tests" / "test_fuzz_inputs.py")], cwd=REPO, env=env)
         wall = time.perf_counter() - t0
         if res.returncode != 0:

@@ -319,3 +319,14 @@ def test_fuzz_models_folder(models_source, damage):
         bundle = _checked_call("models", case, lambda: ModelBundle(case, threads=1).open())
     if bundle is not None:
         assert len(bundle.labels) > 0 and bundle.face.vertices.shape[1] == 3
+
+
+def test_reliability_doc_shows_the_recorded_fuzz_figures():
+    """docs/reliability.md carries the table benchmarks/fuzz_report.py rendered from the last recorded run
+    of this file, with this file's example bounds and zero crashes."""
+    from benchmarks.fuzz_report import DOC, RESULT, table
+
+    recorded = json.loads(RESULT.read_text())["targets"]
+    assert {k: v["max_examples"] for k, v in recorded.items()} == EXAMPLES
+    assert all(v["counts"].get("crash", 0) == 0 and v["counts"]["tried"] > 0 for v in recorded.values())
+    assert table(recorded) in DOC.read_text()
