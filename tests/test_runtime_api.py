@@ -134,14 +134,15 @@ def test_chunks_and_streamed_outputs(fm, tmp_path):
     np.testing.assert_array_equal(back.vertices, full.vertices)
     assert back.labels == full.labels and back.fps == full.fps
     folder = fm.generate_to(tmp_path / "frames", labels[:2], seed=3, frames=7, format="ply")
-    assert sorted(p.name for p in folder.iterdir()) == [f"frame_{t:05d}.ply" for t in range(7)]
+    assert sorted(p.name for p in folder.iterdir()) == [".facemotion-frames.json"] + [
+        f"frame_{t:05d}.ply" for t in range(7)]
     with pytest.raises(OutputError, match="unknown output format"):
         fm.generate_to(tmp_path / "x.mp4", labels[:2])
     assert not (tmp_path / "x.mp4").exists()
 
 
 def test_generate_to_glb(fm, tmp_path):
-    from facemotion_runtime.gltf import read_glb
+    from facemotion_runtime.gltf_read import read_glb
 
     seq = fm.generate(["neutral", "high_smile"], seed=5, frames=9)
     path = fm.generate_to(tmp_path / "a.glb", ["neutral", "high_smile"], seed=5, frames=9, chunk=4)

@@ -9,14 +9,38 @@ and :mod:`~facemotion_runtime.sequence` (meshes and 4D sequences). :class:`FaceM
 is its command line.
 """
 
-from .api import FaceMotion
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
 from .errors import FaceMotionError, InputError, LabelError, MeshError, ModelError, OutputError, TopologyError
-from .mesh_io import Mesh, faces_hash, read_mesh, write_mesh
-from .sequence import Sequence
 
 __version__ = "0.1.0"
+
+# Imported on first use (PEP 562), so that ``facemotion --help`` and the error types load without
+# numpy, onnxruntime or trimesh.
+_LAZY = {"FaceMotion": "api", "Mesh": "mesh_io", "faces_hash": "mesh_io", "read_mesh": "mesh_io",
+         "write_mesh": "mesh_io", "Sequence": "sequence"}
+
+if TYPE_CHECKING:
+    from .api import FaceMotion
+    from .mesh_io import Mesh, faces_hash, read_mesh, write_mesh
+    from .sequence import Sequence
 
 __all__ = [
     "FaceMotionError", "InputError", "LabelError", "MeshError", "ModelError", "OutputError", "TopologyError",
     "FaceMotion", "Mesh", "Sequence", "faces_hash", "read_mesh", "write_mesh", "__version__",
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -27,14 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from . import sphere
-from ._atomic import _parent_ready
-from .errors import InputError, OutputError
+from .errors import InputError
+from .limits import check_fps, check_frames, check_memory, check_total
 from .mesh_io import Mesh, check_topology, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
 from .srvf import from_unit, resample_srvf, to_unit
+from .writers import SequenceInfo, check_target, write_chunks
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
@@ -180,16 +181,37 @@ class FaceMotion:
             yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
                            labels[i:i + chunk], fps)
 
+    def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
+        """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
+        also the memory of the whole result."""
+        total = check_frames(len(self._label_ids(labels)) - 1, frames)
+        track_bytes = total * len(self.landmark_indices) * 3 * 8 * 4  # the track and its intermediates
+        if num_vertices is None:
+            check_memory(track_bytes, f"a track of {total:,} frames", "use fewer frames or labels")
+        else:
+            check_memory(track_bytes + total * num_vertices * 3 * 5, f"a sequence of {total:,} frames held in "
+                         "memory", "stream it with generate_to(path, ...) or generate_chunks(...)")
+        return total
+
+    def _outputs(self, path, format, also, overwrite) -> list[tuple]:
+        """The output targets, each checked (:func:`.writers.check_target`) before any work."""
+        targets = [(path, format)] + [(p, None) for p in also]
+        for p, f in targets:
+            check_target(p, f, overwrite=overwrite)
+        return targets
+
     # ---------------------------------------------------------------------------------------- public
     def generate_chunks(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None,
                         units: str = "mm", seed: int | None = None, frames: int = 30, fps: float = 30.0,
                         chunk: int = DEFAULT_CHUNK) -> Iterator[Sequence]:
         """Like :meth:`generate`, yielding consecutive chunks of at most ``chunk`` frames (bounded memory)."""
+        fps = check_fps(fps)
         neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
         yield from self._frames(track, neutral, frame_labels, fps, chunk)
 
     def _plan(self, labels, mesh, units, seed, frames) -> tuple[Mesh, np.ndarray, list[str]]:
         neutral = self.neutral(mesh, units)
+        self._total(labels, frames)
         track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
                                                   neutral_landmarks=neutral.vertices[self.landmark_indices])
         return neutral, track, frame_labels
@@ -197,37 +219,30 @@ class FaceMotion:
     def generate(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm",
                  seed: int | None = None, frames: int = 30, fps: float = 30.0) -> Sequence:
         """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
-        return concat(list(self.generate_chunks(labels, mesh=mesh, units=units, seed=seed, frames=frames,
-                                                fps=fps)))
+        fps = check_fps(fps)
+        neutral = self.neutral(mesh, units)
+        total = self._total(labels, frames, len(neutral.vertices))
+        return collect(self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps), total)
 
     def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
+                    also: Seq[str | os.PathLike] = (), overwrite: bool = False,
                     mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", seed: int | None = None,
                     frames: int = 30, fps: float = 30.0, chunk: int = DEFAULT_CHUNK,
                     progress: bool = False) -> Path:
-        """Generate straight to ``path``: a frame folder (obj/ply) or .npz chunk by chunk, or a .glb.
-
-        The format comes from ``format`` or the suffix (none: a folder of OBJ frames).
+        """Generate straight to ``path`` chunk by chunk (memory: one chunk): any format of
+        :mod:`facemotion_runtime.writers` (.npz, .glb, a frame folder, .gif/.png), from ``format`` or
+        the suffix (none: a folder of OBJ frames). ``also``: more outputs fed the same frames (format from
+        each suffix), e.g. a ``.gif`` preview. Every target and size is checked before the work;
+        ``overwrite`` allows replacing a non-empty folder that is not a previous frame output.
         """
-        from .stream import progress_bar, write_stream
-
-        fmt = (format or Path(path).suffix.lstrip(".") or "obj").lower()
-        if fmt not in ("glb", "gltf", "npz", "obj", "ply"):
-            raise OutputError(f"unknown output format '{fmt}'; use .npz, .glb, or a folder with format obj/ply")
-        _parent_ready(Path(path))  # fail before the work if the output folder is not writable
-        neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
-        chunks = self._frames(track, neutral, frame_labels, fps, chunk)
-        if fmt in ("glb", "gltf"):
-            from .gltf import GlbWriter
-
-            bar = progress_bar(len(track), progress, f"writing {Path(path).name}")
-            with GlbWriter(path, neutral.faces, base=neutral.vertices, fps=fps, units="mm",
-                           landmark_indices=self.landmark_indices) as writer:
-                for c in chunks:
-                    writer.add(c.vertices, c.labels)
-                    bar.update(c.num_frames)
-            bar.close()
-            return Path(path)
-        return write_stream(chunks, path, fmt, total=len(track), progress=progress)
+        fps = check_fps(fps)
+        targets = self._outputs(path, format, also, overwrite)
+        neutral = self.neutral(mesh, units)
+        total = self._total(labels, frames)
+        info = SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", total,
+                            neutral.vertices)
+        chunks = self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps, chunk=chunk)
+        return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
 
     def interpolate(self, a: tuple[str, str], b: tuple[str, str], *, steps: int = 5, seed: int | None = None,
                     mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", frames: int = 30,
@@ -282,17 +297,56 @@ class FaceMotion:
             return start[None]
         return landmark_track(encode_motion(track, reference=src0), start, reference=lm)
 
+    def _transfer_plan(self, source_track, mesh, source_neutral, units, source_units, align, in_memory):
+        neutral = self.neutral(mesh, units)
+        n = len(neutral.vertices)
+        total = check_total(int(np.shape(source_track)[0]) if np.ndim(source_track) else 0)
+        check_memory(total * (len(self.landmark_indices) * 3 * 8 * 6 + (n * 3 * 5 if in_memory else 0)),
+                     f"a transfer of {total:,} frames", "stream it with transfer_to(path, ...)" if in_memory
+                     else "use a shorter source track")
+        target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
+                                     source_neutral=source_neutral, source_units=source_units, align=align)
+        return neutral, target
+
     def transfer(self, source_track: np.ndarray, *, mesh: str | os.PathLike | Mesh | None = None,
                  source_neutral: np.ndarray | None = None, units: str = "mm", source_units: str = "mm",
                  align: bool = True, fps: float = 30.0, label: str = "transfer") -> Sequence:
         """Carry a source landmark track (T, 68, 3) onto ``mesh`` (default: the bundled face).
 
         See :meth:`transfer_track`; the target track is decoded to dense frames on the target mesh.
+        :meth:`transfer_to` streams the result to a file instead.
         """
-        neutral = self.neutral(mesh, units)
-        target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
-                                     source_neutral=source_neutral, source_units=source_units, align=align)
-        return concat(list(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK)))
+        fps = check_fps(fps)
+        neutral, target = self._transfer_plan(source_track, mesh, source_neutral, units, source_units, align, True)
+        return collect(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK), len(target))
+
+    def transfer_to(self, path: str | os.PathLike, source_track: np.ndarray, *, format: str | None = None,
+                    also: Seq[str | os.PathLike] = (), overwrite: bool = False,
+                    mesh: str | os.PathLike | Mesh | None = None, source_neutral: np.ndarray | None = None,
+                    units: str = "mm", source_units: str = "mm", align: bool = True, fps: float = 30.0,
+                    label: str = "transfer", chunk: int = DEFAULT_CHUNK, progress: bool = False) -> Path:
+        """:meth:`transfer` straight to ``path``, chunk by chunk, as :meth:`generate_to` writes."""
+        fps = check_fps(fps)
+        targets = self._outputs(path, format, also, overwrite)
+        neutral, target = self._transfer_plan(source_track, mesh, source_neutral, units, source_units, align, False)
+        info = SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", len(target),
+                            neutral.vertices)
+        chunks = self._frames(target, neutral, [label] * len(target), fps, chunk)
+        return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
+
+
+def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
+    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
+    out, labels, t, first = None, [], 0, None
+    for c in chunks:
+        if out is None:
+            first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
+        out[t:t + c.num_frames] = c.vertices
+        labels += c.labels
+        t += c.num_frames
+    if first is None or t != total:
+        raise InputError(f"internal error: {t} frames produced, {total} expected")
+    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units)
 
 
 def concat(chunks: list[Sequence]) -> Sequence:

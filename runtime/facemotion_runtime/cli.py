@@ -4,25 +4,29 @@
     facemotion info [--models DIR]
     facemotion generate --sequence neutral,bareteeth,eyebrow --out OUT [--mesh M] [--units mm] [--models DIR]
                         [--seed N] [--frames F] [--fps R] [--threads T] [--format obj|ply] [--preview P.gif|P.png]
+                        [--overwrite]
     facemotion transfer --source TRACK.npz|FOLDER --out OUT [--mesh M] [--source-units mm] [--fps R]
 
-``OUT`` is a ``.glb``, a ``.npz`` or a folder of per-frame meshes (``--format``, default obj). Every
-user error (:class:`~facemotion_runtime.errors.FaceMotionError`) prints one line on stderr and exits with
-status 2; outputs are written atomically, so a failed run leaves nothing half-written.
+``OUT`` is a ``.glb``, a ``.npz`` or a folder of per-frame meshes (``--format``, default obj); the
+frames stream to it chunk by chunk, and to the ``--preview`` at the same time (it keeps a bounded
+subsample). Every output target is checked before the work starts; a non-empty folder that is not a
+previous frame output is replaced only with ``--overwrite``. Every user error
+(:class:`~facemotion_runtime.errors.FaceMotionError`) prints one line on stderr and exits with status 2;
+outputs are written atomically, so a failed, interrupted (Ctrl-C: status 130) or terminated (SIGTERM:
+status 143) run leaves nothing half-written. The models and numpy load only for commands that use them.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
-
-import numpy as np
 
 from .errors import FaceMotionError, InputError
 
 EXIT_USER_ERROR = 2
-PREVIEW_FPS = 15.0  # GIF frame rate at most (a GIF's delays are in 10 ms steps; browsers floor short ones)
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + SIGINT, 128 + SIGTERM
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -37,6 +41,8 @@ def _output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", choices=["mm", "cm", "m"], default="mm", help="units of --mesh (default mm)")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--preview", type=Path, default=None, help="also render a preview: .gif or .png sheet")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing non-empty folder that is not a previous frame output")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -87,67 +93,76 @@ def _info(models: Path | None) -> None:
     print(f"trained on: generator {gc.training_data!r}; decoder {dc.training_data!r}")
 
 
-def _preview(seq, path: Path) -> None:
-    from . import preview
+def _check_outputs(args: argparse.Namespace) -> list[tuple[Path, str | None]]:
+    """Every output target (``--out``, ``--preview``) and the frame rate, checked before any work."""
+    from .limits import check_fps
+    from .writers import check_target
 
-    suffix = path.suffix.lower()
-    if suffix == ".gif":
-        step = max(1, int(np.ceil(seq.fps / PREVIEW_FPS)))  # every step-th frame: plays in real time
-        preview.save_gif(seq.vertices[::step], seq.faces, path, fps=seq.fps / step)
-    elif suffix == ".png":
-        preview.contact_sheet(seq.vertices, seq.faces, path, labels=seq.labels)
-    else:
-        raise InputError(f"--preview {path}: use a .gif (animation) or .png (contact sheet) path")
-
-
-def _check_preview(path: Path | None) -> None:
-    if path is not None and path.suffix.lower() not in (".gif", ".png"):
-        raise InputError(f"--preview {path}: use a .gif (animation) or .png (contact sheet) path")
+    if args.preview is not None and args.preview.suffix.lower() not in (".gif", ".png"):
+        raise InputError(f"--preview {args.preview}: use a .gif (animation) or .png (contact sheet) path")
+    check_fps(args.fps)
+    targets = [(args.out, args.format)] + ([(args.preview, None)] if args.preview is not None else [])
+    for path, fmt in targets:
+        check_target(path, fmt, overwrite=args.overwrite)
+    return targets
 
 
 def run(args: argparse.Namespace) -> None:
-    from .api import FaceMotion
-
     if args.command == "info":
         return _info(args.models)
+    if args.command in ("generate", "transfer"):
+        _check_outputs(args)
+    from .api import FaceMotion
+
     fm = FaceMotion.load(args.models, threads=args.threads)
     if args.command == "labels":
         print("\n".join(fm.labels))
         return
-    _check_preview(args.preview)
+    out = dict(format=args.format, also=[args.preview] if args.preview is not None else [],
+               overwrite=args.overwrite, mesh=args.mesh, units=args.units, fps=args.fps, progress=True)
     if args.command == "generate":
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
-        kw = dict(mesh=args.mesh, units=args.units, seed=args.seed, frames=args.frames, fps=args.fps)
-        if args.preview is None:  # streamed, chunk by chunk
-            fm.generate_to(args.out, labels, format=args.format, progress=True, **kw)
-        else:
-            seq = fm.generate(labels, **kw)
-            seq.save(args.out, format=args.format)
-            _preview(seq, args.preview)
+        fm.generate_to(args.out, labels, seed=args.seed, frames=args.frames, **out)
     else:
         from .tracks import read_track
 
         track, neutral = read_track(args.source, fm.landmark_indices)
-        seq = fm.transfer(track, mesh=args.mesh, units=args.units, source_neutral=neutral,
-                          source_units=args.source_units, align=not args.no_align, fps=args.fps)
-        seq.save(args.out, format=args.format)
-        if args.preview is not None:
-            _preview(seq, args.preview)
-    print(f"wrote {args.out}", file=sys.stderr)
+        fm.transfer_to(args.out, track, source_neutral=neutral, source_units=args.source_units,
+                       align=not args.no_align, **out)
+    print(f"wrote {args.out}" + (f" and {args.preview}" if args.preview is not None else ""), file=sys.stderr)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every writer aborts and removes its temporaries."""
+
+
+def _terminate(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not interrupt the clean-up
+    raise Terminated()
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``facemotion``; returns (and exits with) the status code."""
     args = parser().parse_args(argv)
     try:
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread: leave signals alone
+        previous = None
+    try:
         run(args)
     except FaceMotionError as exc:
         print(f"facemotion: error: {exc}", file=sys.stderr)
         raise SystemExit(EXIT_USER_ERROR) from None
+    except Terminated:
+        print("facemotion: terminated", file=sys.stderr)
+        raise SystemExit(EXIT_TERMINATED) from None
     except KeyboardInterrupt:
         print("facemotion: interrupted", file=sys.stderr)
-        raise SystemExit(130) from None
+        raise SystemExit(EXIT_INTERRUPTED) from None
     except BrokenPipeError:  # e.g. `facemotion info | head`
         sys.stderr.close()
         raise SystemExit(0) from None
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0

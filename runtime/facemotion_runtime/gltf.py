@@ -10,17 +10,23 @@ Layout of a written file
 * One ``weights`` animation, ``LINEAR``, keyed at the keyframe times ``t = frame / fps``: at key ``j``
   the weights are one-hot on target ``j``, so keyframe ``j`` plays exactly and the mesh moves linearly
   between neighbouring keyframes (a linear blend of two one-hot weight vectors is the linear blend of
-  the two frames). With every frame a keyframe, frame ``i`` shows target ``i`` at weight 1.
+  the two frames). With every frame a keyframe, frame ``i`` shows target ``i`` at weight 1. A last key
+  at ``frames / fps`` holds the last frame for one frame period, so the animation lasts
+  ``frames / fps`` seconds, as players expect (K targets, K + 1 keys).
 * glTF is in metres: coordinates are converted from the sequence's units (facemotion: mm, x 0.001) and
   ``asset.extras`` says so. ``scenes[0].extras`` holds the fps, the frame count, the keyframe frame
   indices and the per-frame expression labels; ``mesh.extras`` the landmark vertex indices.
 
-Size: ``K`` keyframes cost ``K x N x 12`` bytes of targets plus ``K x K x 4`` of weights (600 frames of a
-5k-vertex face: ~36 MB); ``max_targets`` / ``keyframe_step`` keep fewer keyframes.
+Size: ``K`` keyframes cost ``K x N x 12`` bytes of targets plus ``(K + 1) x K x 4`` of weights (600 frames
+of a 5k-vertex face: ~36 MB); ``max_targets`` / ``keyframe_step`` keep fewer keyframes. A GLB's sizes are
+32-bit, so a file must stay under 4 GiB: :func:`glb_size` estimates it, and a writer told the frame count
+refuses a too large file before any work (and any writer as soon as the frames added pass the limit).
 
 :func:`write_glb` writes a :class:`~facemotion_runtime.sequence.Sequence`; :class:`GlbWriter` streams
 frames chunk by chunk (targets spooled to a temporary file, the JSON written at :meth:`GlbWriter.close`),
-so memory stays bounded in sequence length; :func:`read_glb` reads a file written here back.
+so memory stays bounded in sequence length; :func:`~facemotion_runtime.gltf_read.read_glb` reads a file written here back. The spool
+is an unnamed temporary file beside the output (not in ``$TMPDIR``); any ``OSError`` while writing
+becomes a one-line :class:`~facemotion_runtime.errors.OutputError`.
 """
 
 from __future__ import annotations
@@ -30,13 +36,13 @@ import os
 import shutil
 import struct
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_path
+from ._atomic import absolute, atomic_path, os_error, prepare_parent, remove_created
 from .errors import InputError, OutputError
+from .limits import check_fps
 
 UNIT_TO_METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 NORMAL_MODES = (None, "base", "animated")
@@ -44,6 +50,23 @@ _GLB_MAGIC, _JSON_CHUNK, _BIN_CHUNK = 0x46546C67, 0x4E4F534A, 0x004E4942
 _FLOAT, _U16, _U32 = 5126, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _WEIGHT_ROWS = 256  # rows of the one-hot weight matrix written at a time
+GLB_LIMIT = (1 << 32) - 1  # the GLB header's total length is a uint32
+_JSON_PER_TARGET = 600  # bytes of JSON per morph target, an upper bound (accessors, views, name, key)
+
+
+def glb_size(keyframes: int, num_vertices: int, num_faces: int, normals: str | None = "base",
+             labels_bytes: int = 0) -> int:
+    """An upper estimate of the bytes of a ``.glb`` with ``keyframes`` morph targets."""
+    per_target = num_vertices * 12 * (2 if normals == "animated" else 1)
+    base = num_vertices * 12 * (1 if normals is None else 2) + num_faces * 3 * (2 if num_vertices <= 65535 else 4)
+    weights = (keyframes + 1) * (keyframes * 4 + 4)
+    return 4096 + base + keyframes * (per_target + _JSON_PER_TARGET) + weights + labels_bytes
+
+
+def _too_large(path, frames: int, num_vertices: int, size: int) -> OutputError:
+    return OutputError(f"{path}: a .glb of {frames:,} frames x {num_vertices:,} vertices would take about "
+                       f"{size / (1 << 30):.1f} GiB, over the 4 GiB limit of the GLB format (its sizes are "
+                       "32-bit); write a .npz or a frame folder, or fewer frames")
 
 
 def _pad4(n: int) -> int:
@@ -70,7 +93,8 @@ class GlbWriter:
     """Stream a 4D sequence into a ``.glb`` with bounded memory.
 
     ``faces`` (F, 3) triangles; ``base`` (N, 3) the rest mesh in ``units`` (default: the first frame
-    added); frames come through :meth:`add` as ``(t, N, 3)`` chunks in ``units``. A frame becomes a
+    added); frames come through :meth:`add` as ``(t, N, 3)`` chunks in ``units``. ``frames`` (the total to
+    come, if known) lets the writer refuse a file over the 4 GiB GLB limit before any work. A frame becomes a
     keyframe (a morph target) when its index is a multiple of ``keyframe_step``, when ``add`` marks it
     in ``keep``, or when it is the last frame. :meth:`close` writes the file atomically and returns its
     path; use as a context manager to discard everything on an exception.
@@ -78,14 +102,15 @@ class GlbWriter:
 
     def __init__(self, path: str | os.PathLike, faces: np.ndarray, *, base: np.ndarray | None = None,
                  fps: float = 30.0, units: str = "mm", normals: str | None = "base", keyframe_step: int = 1,
-                 landmark_indices: np.ndarray | None = None, name: str = "face") -> None:
+                 landmark_indices: np.ndarray | None = None, name: str = "face", frames: int | None = None,
+                 num_vertices: int | None = None) -> None:
         if units not in UNIT_TO_METRES:
             raise InputError(f"unknown units '{units}'; use one of {sorted(UNIT_TO_METRES)}")
         if normals not in NORMAL_MODES:
             raise InputError(f"normals must be one of {NORMAL_MODES}, got {normals!r}")
-        if not fps > 0 or keyframe_step < 1:
-            raise InputError(f"fps must be > 0 and keyframe_step >= 1 (got {fps}, {keyframe_step})")
-        self.path, self.fps, self.units, self.normals = Path(path), float(fps), units, normals
+        if keyframe_step < 1:
+            raise InputError(f"keyframe_step must be >= 1, got {keyframe_step}")
+        self.path, self.fps, self.units, self.normals = Path(path), check_fps(fps), units, normals
         self.scale, self.keyframe_step, self.name = UNIT_TO_METRES[units], int(keyframe_step), name
         self.faces = np.asarray(faces, dtype=np.int64)
         if self.faces.ndim != 2 or self.faces.shape[1] != 3 or len(self.faces) == 0:
@@ -99,9 +124,21 @@ class GlbWriter:
         self.key_frames: list[int] = []
         self.target_views: list[tuple[int, int, list[float], list[float], int | None]] = []
         self._pending: tuple[int, np.ndarray] | None = None  # last frame, if not yet a keyframe
-        self._spool = tempfile.TemporaryFile(prefix="facemotion-glb-", suffix=".bin")
+        n = num_vertices if num_vertices is not None else (None if self.base is None else len(self.base))
+        if frames is not None and n is not None:
+            keys = -(-int(frames) // self.keyframe_step) + 1
+            size = glb_size(min(keys, int(frames)), n, len(self.faces), normals, 64 * int(frames))
+            if size > GLB_LIMIT:
+                raise _too_large(self.path, int(frames), n, size)
         self._spooled = 0
         self._closed = False
+        self._created = prepare_parent(self.path)
+        try:  # unnamed where the OS allows (O_TMPFILE), beside the output: never in a full $TMPDIR
+            self._spool = tempfile.TemporaryFile(prefix=f".{absolute(self.path).name}.", suffix=".spool",
+                                                 dir=absolute(self.path).parent)
+        except OSError as exc:
+            remove_created(self._created)
+            raise os_error(self.path, exc) from None
 
     # -- frames -------------------------------------------------------------------------------------
     def _metres(self, vertices: np.ndarray) -> np.ndarray:
@@ -134,9 +171,17 @@ class GlbWriter:
         first = len(self.labels)
         idx = np.arange(first, first + t)
         mask = (idx % self.keyframe_step == 0) if keep is None else np.asarray(keep, dtype=bool).reshape(t)
+        size = glb_size(len(self.key_frames) + int(mask.sum()) + 1, len(self.base), len(self.faces), self.normals)
+        if size > GLB_LIMIT:
+            self.abort()
+            raise _too_large(self.path, first + t, len(self.base), size)
         if mask.any():
             self._pending = None
-            self._write_targets(idx[mask], v[mask])
+            try:
+                self._write_targets(idx[mask], v[mask])
+            except OSError as exc:
+                self.abort()
+                raise os_error(self.path, exc) from None
         if not mask[-1]:
             self._pending = (int(idx[-1]), v[-1].copy())
         self.labels.extend(labels)
@@ -167,9 +212,11 @@ class GlbWriter:
 
     # -- closing ------------------------------------------------------------------------------------
     def abort(self) -> None:
-        """Drop everything; no file is written."""
+        """Drop everything; no file is written (and parent folders this writer created are removed)."""
         self._closed = True
         self._spool.close()
+        remove_created(self._created)
+        self._created = []
 
     def __enter__(self) -> GlbWriter:
         return self
@@ -187,12 +234,19 @@ class GlbWriter:
         if not self.labels:
             self.abort()
             raise InputError("no frames were added; a glTF animation needs at least one frame")
-        if self._pending is not None:
-            self._write_targets(np.array([self._pending[0]]), self._pending[1][None])
         try:
-            return self._write_file()
-        finally:
+            if self._pending is not None:
+                self._write_targets(np.array([self._pending[0]]), self._pending[1][None])
+            path = self._write_file()
+        except OSError as exc:
             self.abort()
+            raise os_error(self.path, exc) from None
+        except BaseException:
+            self.abort()
+            raise
+        self._created = []  # they hold the file now
+        self.abort()
+        return path
 
     def _write_file(self) -> Path:
         views: list[dict] = []
@@ -233,11 +287,16 @@ class GlbWriter:
                 tgt["NORMAL"] = accessor(view(nrm_off, length, _ARRAY_BUFFER), _FLOAT, n, "VEC3")
             targets.append(tgt)
         k = len(targets)
-        times = (np.asarray(self.key_frames, dtype=np.float64) / self.fps).astype("<f4")
-        t_acc = accessor(put(times), _FLOAT, k, "SCALAR", min=[float(times[0])], max=[float(times[-1])])
+        # the keyframe times, then a key at frames / fps that holds the last frame for one frame period
+        times = (np.asarray(self.key_frames + [len(self.labels)], dtype=np.float64) / self.fps).astype("<f4")
+        if not (np.all(np.isfinite(times)) and np.all(np.diff(times) > 0)):
+            raise InputError(f"glTF key times at {self.fps:g} fps are not finite and increasing in float32; "
+                             "use a frame rate from 0.01 to 1000")
+        t_acc = accessor(put(times), _FLOAT, k + 1, "SCALAR", min=[float(times[0])], max=[float(times[-1])])
         tail.extend(b"\0" * _pad4(len(tail)))
         w_off = bin_start + len(tail)
-        w_acc = accessor(view(w_off, k * k * 4), _FLOAT, k * k, "SCALAR")
+        w_len = (k + 1) * k * 4
+        w_acc = accessor(view(w_off, w_len), _FLOAT, (k + 1) * k, "SCALAR")
         gltf = {
             "asset": {"version": "2.0", "generator": "facemotion-runtime",
                       "extras": {"units": "metres", "source_units": self.units,
@@ -254,13 +313,15 @@ class GlbWriter:
             "animations": [{"name": "expression", "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
                             "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}]}],
             "accessors": accessors, "bufferViews": views,
-            "buffers": [{"byteLength": w_off + k * k * 4}],
+            "buffers": [{"byteLength": w_off + w_len}],
         }
         js = json.dumps(gltf, separators=(",", ":")).encode()
         js += b" " * _pad4(len(js))
-        bin_len = w_off + k * k * 4
+        bin_len = w_off + w_len
         bin_chunk = bin_len + _pad4(bin_len)
         total = 12 + 8 + len(js) + 8 + bin_chunk
+        if total > GLB_LIMIT:
+            raise _too_large(self.path, len(self.labels), n, total)
         with atomic_path(self.path) as tmp, open(tmp, "wb") as fh:
             fh.write(struct.pack("<III", _GLB_MAGIC, 2, total))
             fh.write(struct.pack("<II", len(js), _JSON_CHUNK) + js)
@@ -268,9 +329,9 @@ class GlbWriter:
             self._spool.seek(0)
             shutil.copyfileobj(self._spool, fh, 1 << 20)
             fh.write(tail)
-            for r0 in range(0, k, _WEIGHT_ROWS):  # the one-hot (k, k) weights, a block of rows at a time
-                rows = np.zeros((min(_WEIGHT_ROWS, k - r0), k), dtype="<f4")
-                rows[np.arange(len(rows)), r0 + np.arange(len(rows))] = 1.0
+            for r0 in range(0, k + 1, _WEIGHT_ROWS):  # one-hot (k + 1, k) weights, rows at a time;
+                rows = np.zeros((min(_WEIGHT_ROWS, k + 1 - r0), k), dtype="<f4")  # the hold key repeats the last
+                rows[np.arange(len(rows)), np.minimum(r0 + np.arange(len(rows)), k - 1)] = 1.0
                 fh.write(rows.tobytes())
             fh.write(b"\0" * _pad4(bin_len))
         return self.path
@@ -298,49 +359,3 @@ def write_glb(sequence, path: str | os.PathLike, *, max_targets: int | None = No
     with writer:
         writer.add(sequence.vertices, sequence.labels, keep)
     return Path(path)
-
-
-@dataclass
-class GlbContents:
-    """A ``.glb`` written by this module, read back: metres, as stored."""
-
-    gltf: dict
-    base: np.ndarray  # (N, 3)
-    faces: np.ndarray  # (F, 3)
-    targets: np.ndarray  # (K, N, 3) POSITION deltas
-    times: np.ndarray  # (K,) seconds
-    weights: np.ndarray  # (K, K) weights at each key time
-
-    def frames(self) -> np.ndarray:
-        """Vertices at each key time ``(K, N, 3)``: ``base + sum_j w_j target_j`` (metres)."""
-        return self.base + np.einsum("kj,jnc->knc", self.weights, self.targets)
-
-
-def read_glb(path: str | os.PathLike) -> GlbContents:
-    """Parse a ``.glb`` written by :func:`write_glb` / :class:`GlbWriter` (single mesh and animation)."""
-    data = Path(path).read_bytes()
-    magic, version, total = struct.unpack_from("<III", data, 0)
-    if magic != _GLB_MAGIC or version != 2 or total != len(data):
-        raise InputError(f"{path} is not a glTF 2.0 binary file")
-    jlen, jtype = struct.unpack_from("<II", data, 12)
-    gltf = json.loads(data[20:20 + jlen])
-    blen, btype = struct.unpack_from("<II", data, 20 + jlen)
-    if jtype != _JSON_CHUNK or btype != _BIN_CHUNK:
-        raise InputError(f"{path} has unexpected GLB chunks")
-    buf = memoryview(data)[28 + jlen:28 + jlen + blen]
-    dtypes = {_FLOAT: "<f4", _U16: "<u2", _U32: "<u4"}
-    widths = {"SCALAR": 1, "VEC3": 3}
-
-    def get(i: int) -> np.ndarray:
-        acc = gltf["accessors"][i]
-        bv = gltf["bufferViews"][acc["bufferView"]]
-        a = np.frombuffer(buf, dtype=dtypes[acc["componentType"]], count=acc["count"] * widths[acc["type"]],
-                          offset=bv.get("byteOffset", 0) + acc.get("byteOffset", 0))
-        return a.reshape(acc["count"], -1) if acc["type"] != "SCALAR" else a
-
-    prim = gltf["meshes"][0]["primitives"][0]
-    sampler = gltf["animations"][0]["samplers"][0]
-    targets = np.stack([get(t["POSITION"]) for t in prim["targets"]])
-    times = get(sampler["input"])
-    return GlbContents(gltf, get(prim["attributes"]["POSITION"]), get(prim["indices"]).reshape(-1, 3),
-                       targets, times, get(sampler["output"]).reshape(len(times), len(targets)))

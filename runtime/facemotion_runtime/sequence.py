@@ -2,9 +2,10 @@
 
 :class:`Sequence` holds ``vertices`` (T, N, 3) float32 in ``units`` (facemotion works in millimetres),
 ``faces`` (F, 3) int32, the landmark vertex indices (68,), one expression label per frame, and ``fps``.
-Landmark tracks are ``vertices[:, landmark_indices]``. It saves as one ``.npz``, as a folder of
-per-frame OBJ/PLY meshes (``frame_00000.obj`` ...) or, through :mod:`facemotion_runtime.gltf`, as a
-binary glTF; every write is atomic (temporary file or folder, then rename).
+Landmark tracks are ``vertices[:, landmark_indices]``. It saves through the output layer
+(:mod:`facemotion_runtime.writers`) as one ``.npz``, a folder of per-frame OBJ/PLY meshes
+(``frame_00000.obj`` ...), a binary glTF ``.glb`` or a preview (``.gif``/``.png``); every write is
+atomic (temporary file or folder, then rename).
 """
 
 from __future__ import annotations
@@ -15,11 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_dir, atomic_path
-from .errors import FaceMotionError, InputError, OutputError
-from .mesh_io import check_vertices, faces_hash, write_mesh
-
-FORMAT_VERSION = 1
+from .errors import FaceMotionError, InputError
+from .limits import check_fps
+from .mesh_io import check_vertices, faces_hash
 
 
 @dataclass
@@ -47,8 +46,7 @@ class Sequence:
             self.labels = [""] * self.num_frames
         if len(self.labels) != self.num_frames:
             raise InputError(f"sequence has {self.num_frames} frames but {len(self.labels)} labels")
-        if not self.fps > 0:
-            raise InputError(f"fps must be positive, got {self.fps}")
+        self.fps = check_fps(self.fps)
 
     @property
     def num_frames(self) -> int:
@@ -67,38 +65,16 @@ class Sequence:
     def topology_hash(self) -> str:
         return faces_hash(self.faces, self.num_vertices)
 
-    def save(self, path: str | os.PathLike, format: str | None = None) -> Path:
-        """Save as ``.npz``, ``.glb``, or a folder of per-frame meshes (``format`` 'obj' or 'ply').
+    def save(self, path: str | os.PathLike, format: str | None = None, *, overwrite: bool = False) -> Path:
+        """Save as ``.npz``, ``.glb``, a folder of per-frame meshes (``format`` 'obj' or 'ply'), or a preview.
 
         The format comes from ``format`` or else from the suffix; a path without a suffix is a folder of
-        OBJ frames.
+        OBJ frames (see :mod:`facemotion_runtime.writers`). An existing non-empty folder that is not a
+        previous frame output is replaced only with ``overwrite=True``.
         """
-        path = Path(path)
-        fmt = (format or path.suffix.lstrip(".") or "obj").lower()
-        if fmt == "npz":
-            return self._save_npz(path)
-        if fmt in ("glb", "gltf"):
-            from .gltf import write_glb
+        from .writers import SequenceInfo, write_chunks
 
-            return write_glb(self, path)
-        if fmt in ("obj", "ply"):
-            return self._save_frames(path, fmt)
-        raise OutputError(f"unknown output format '{fmt}'; use .npz, .glb, or a folder with format obj/ply")
-
-    def _save_npz(self, path: Path) -> Path:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(
-                    fh, vertices=self.vertices, faces=self.faces, landmark_indices=self.landmark_indices,
-                    labels=np.asarray(self.labels, dtype=str), fps=np.float64(self.fps),
-                    units=np.asarray(self.units), format_version=np.int64(FORMAT_VERSION))
-        return path
-
-    def _save_frames(self, path: Path, fmt: str) -> Path:
-        with atomic_dir(path) as tmp:
-            for t in range(self.num_frames):
-                write_mesh(tmp / f"frame_{t:05d}.{fmt}", self.vertices[t], self.faces)
-        return path
+        return write_chunks([self], [(path, format)], info=SequenceInfo.of(self), overwrite=overwrite)[0]
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Sequence:
