@@ -59,13 +59,35 @@ def test_generate_npz_and_frames(models, tmp_path):
     assert len(list((tmp_path / "frames").glob("frame_*.ply"))) == 4
 
 
-def test_generate_glb_with_preview(models, tmp_path):
-    pytest.importorskip("PIL")
+@pytest.fixture(scope="module")
+def expected(models):
+    """What the API generates for the CLI runs below (seed 0, the default)."""
+    from facemotion_runtime import FaceMotion
+
+    return FaceMotion.load(models, threads=1).generate(["neutral", "high_smile"], seed=0, frames=4)
+
+
+@pytest.mark.parametrize("preview", [None, "p.png"])
+def test_generate_glb_streams_with_or_without_preview(models, tmp_path, expected, preview):
+    """Both routes stream to the .glb, which reads back to the API's frames; the preview is a real sheet."""
+    from facemotion_runtime.gltf_read import read_glb
+
+    extra = [] if preview is None else ["--preview", tmp_path / preview]
     res = fm("generate", "--models", models, "--sequence", "neutral,high_smile", "--frames", 4,
-             "--out", tmp_path / "a.glb", "--preview", tmp_path / "p.png")
+             "--out", tmp_path / "a.glb", *extra)
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "a.glb").read_bytes()[:4] == b"glTF"
-    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    g = read_glb(tmp_path / "a.glb")
+    assert g.gltf["scenes"][0]["extras"]["num_frames"] == 4 and len(g.targets) == 4
+    np.testing.assert_allclose(g.frames() * 1000.0, expected.vertices, atol=1e-3)
+    np.testing.assert_allclose(g.base * 1000.0, read_mesh(models / "face.ply").vertices, atol=1e-3)
+    assert g.times[-1] == pytest.approx(4 / 30.0)  # the animation lasts frames / fps
+    assert g.gltf["scenes"][0]["extras"]["labels"] == expected.labels
+    if preview is not None:
+        from PIL import Image
+
+        sheet = Image.open(tmp_path / preview)
+        assert sheet.format == "PNG" and sheet.size == (4 * 256, 256 + 18)  # 4 labelled tiles in a row
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["a.glb"] + ([preview] if preview else []))
 
 
 def test_gif_preview_plays_in_real_time(models, tmp_path):
@@ -77,6 +99,7 @@ def test_gif_preview_plays_in_real_time(models, tmp_path):
     gif = Image.open(tmp_path / "p.gif")
     assert gif.n_frames == 9  # 17 frames at 30 fps, every 2nd frame at 15 fps
     assert abs(gif.n_frames * gif.info["duration"] / 1000 - 17 / 30) < 0.05
+    assert Sequence.load(tmp_path / "a.npz").num_frames == 17
 
 
 def test_unknown_label_lists_valid_ones(models, tmp_path):
@@ -142,8 +165,12 @@ def test_transfer_from_npz_and_folder(models, tmp_path):
     assert res.returncode == 0, res.stderr
     assert Sequence.load(tmp_path / "t.npz").num_frames == 6
     seq.save(tmp_path / "srcframes", format="obj")
-    res = fm("transfer", "--models", models, "--source", tmp_path / "srcframes", "--out", tmp_path / "t2.npz")
+    res = fm("transfer", "--models", models, "--source", tmp_path / "srcframes", "--out", tmp_path / "t2.glb")
     assert res.returncode == 0, res.stderr
+    from facemotion_runtime.gltf_read import read_glb
+
+    back = read_glb(tmp_path / "t2.glb").frames() * 1000.0
+    np.testing.assert_allclose(back, Sequence.load(tmp_path / "t.npz").vertices, atol=1e-2)
     bad = tmp_path / "bad.npz"
     np.savez(bad, landmarks=np.full((3, 68, 3), np.nan))
     assert_user_error(fm("transfer", "--models", models, "--source", bad, "--out", tmp_path / "t3.npz"), "NaN")
@@ -171,3 +198,116 @@ def test_runtime_never_imports_torch_scipy_training_or_export(models):
                          env=env, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert Sequence.load(out).num_frames == 4
+
+
+# ----------------------------------------------------------------------------- output targets (issue 11)
+def test_folder_output_keeps_user_files_unless_overwrite(models, tmp_path):
+    """D10: `--out d` deleted d/keep.txt, d/sub and a sibling .d.old, with exit 0."""
+    d = tmp_path / "d"
+    (d / "sub").mkdir(parents=True)
+    (d / "keep.txt").write_text("x")
+    (tmp_path / ".d.old").mkdir()
+    args = ("generate", "--models", models, "--sequence", "neutral,mouth_open", "--frames", 3, "--out", d)
+    assert_user_error(fm(*args), "not a facemotion frame folder", "keep.txt", "--overwrite")
+    assert (d / "keep.txt").read_text() == "x" and (d / "sub").is_dir() and (tmp_path / ".d.old").is_dir()
+    res = fm(*args, "--overwrite")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in d.glob("frame_*")) == ["frame_00000.obj", "frame_00001.obj", "frame_00002.obj"]
+    assert not (d / "keep.txt").exists() and (tmp_path / ".d.old").is_dir()
+    assert fm(*args).returncode == 0  # our own output is replaced without asking
+
+
+def test_folder_output_onto_a_file_leaves_it(models, tmp_path):
+    """D11: `--out notes --format ply` exited 2 but wrote notes/ and moved the file to .notes.old."""
+    (tmp_path / "notes").write_text("important")
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--frames", 3,
+             "--out", tmp_path / "notes", "--format", "ply")
+    assert_user_error(res, "is a file, not a folder")
+    assert (tmp_path / "notes").read_text() == "important" and [p.name for p in tmp_path.iterdir()] == ["notes"]
+
+
+def test_out_dot_is_refused(models, tmp_path):
+    """D12: `--out .` crashed with a traceback."""
+    (tmp_path / "mine.txt").write_text("x")
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--out", ".", cwd=tmp_path)
+    assert_user_error(res, "current folder")
+    assert [p.name for p in tmp_path.iterdir()] == ["mine.txt"]
+
+
+def test_failed_run_leaves_no_parent_folders(models, tmp_path):
+    """D19a: `--out new/a/b/o.glb` with a bad label left new/a/b."""
+    res = fm("generate", "--models", models, "--sequence", "neutral,smirk", "--out", "new/a/b/o.glb", cwd=tmp_path)
+    assert_user_error(res, "unknown label 'smirk'")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_every_output_target_is_checked_before_the_work(models, tmp_path):
+    """D14: an unwritable --preview failed after the main output was written, leaving it."""
+    (tmp_path / "file").write_text("in the way")
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--out", tmp_path / "o.npz",
+             "--preview", tmp_path / "file" / "p.gif")
+    assert_user_error(res, "cannot create output folder", "is a file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_sigterm_is_clean_like_sigint(models, tmp_path):
+    """D19b: SIGTERM left hidden temporaries (.o.npz.*.tmp.npz) in 8 of 8 runs."""
+    import signal
+    import time
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "runtime"), str(REPO), env.get("PYTHONPATH", "")])
+    labels = ",".join(["neutral", "high_smile", "mouth_open"] * 7)
+    for out in ("o.npz", "frames"):
+        proc = subprocess.Popen([sys.executable, "-m", "facemotion_runtime", "generate", "--models", str(models),
+                                 "--sequence", labels, "--frames", "5000", "--threads", "1", "--out",
+                                 str(tmp_path / out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                                text=True)
+        deadline = time.time() + 60
+        while not any(p.name.startswith(f".{out}.") for p in tmp_path.iterdir()) and time.time() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.3)  # well inside the work: frames are being written
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 143, err
+        assert err.strip().splitlines()[-1] == "facemotion: terminated", err
+        assert list(tmp_path.iterdir()) == [], out
+
+
+@pytest.mark.parametrize("fps", ["inf", "1e-300", "1e-40", "1e300", "nan"])
+def test_bad_fps_is_a_user_error(models, tmp_path, fps):
+    """D15: these frame rates wrote Infinity or non-increasing times into the glTF, with exit 0."""
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--fps", fps,
+             "--out", tmp_path / "o.glb")
+    assert_user_error(res, "fps must be a finite number from 0.01 to 1000")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_huge_sizes_are_refused_up_front(models, tmp_path):
+    """D1: --frames 100000000 ended in a MemoryError traceback; D17: a GLB past 4 GiB in struct.error."""
+    import time
+
+    t0 = time.perf_counter()
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--frames", 100_000_000,
+             "--out", tmp_path / "o.npz")
+    assert_user_error(res, "frames per transition must be at most 10,000")
+    res = fm("generate", "--models", models, "--sequence", ",".join(["neutral", "mouth_open"] * 550),
+             "--frames", 31, "--out", tmp_path / "o.glb")
+    assert_user_error(res, "over the 4 GiB limit of the GLB format")
+    assert time.perf_counter() - t0 < 60 and list(tmp_path.iterdir()) == []
+
+
+def test_cli_startup_loads_neither_numpy_nor_onnxruntime():
+    """cli.py's lazy import of the API did nothing while the package imported it eagerly."""
+    code = ("import sys\nimport facemotion_runtime.cli as cli\ncli.parser().parse_args(['labels'])\n"
+            "print(','.join(m for m in ('numpy', 'onnxruntime', 'trimesh', 'facemotion_runtime.api') "
+            "if m in sys.modules))\n")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "runtime"), str(REPO)])
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == ""
+    res = subprocess.run([sys.executable, "-c", "from facemotion_runtime import FaceMotion, Sequence; print(1)"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert res.stdout.strip() == "1", res.stderr

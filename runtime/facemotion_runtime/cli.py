@@ -119,7 +119,8 @@ def run(args: argparse.Namespace) -> None:
         print("\n".join(fm.labels))
         return
     out = dict(format=args.format, also=[args.preview] if args.preview is not None else [],
-               overwrite=args.overwrite, mesh=args.mesh, units=args.units, fps=args.fps, progress=True)
+               overwrite=args.overwrite, mesh=args.mesh, units=args.units, fps=args.fps,
+               progress=sys.stderr.isatty())
     if args.command == "generate":
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
         fm.generate_to(args.out, labels, seed=args.seed, frames=args.frames, **out)

@@ -208,14 +208,12 @@ def write_chunks(chunks: Iterable, targets: Iterable[Target], *, info: SequenceI
     targets = list(targets)
     for path, fmt in targets:
         check_target(path, fmt, overwrite=overwrite)
-    bar = progress_bar(info.frames, progress, f"writing {Path(targets[0][0]).name}" if targets else "")
-    try:
-        with contextlib.ExitStack() as stack:
-            writers = [stack.enter_context(open_writer(p, f, info=info, overwrite=overwrite)) for p, f in targets]
-            for chunk in chunks:
-                for w in writers:
-                    w.add(chunk)
-                bar.update(chunk.num_frames)
-    finally:
-        bar.close()
+    with contextlib.ExitStack() as stack:
+        writers = [stack.enter_context(open_writer(p, f, info=info, overwrite=overwrite)) for p, f in targets]
+        bar = progress_bar(info.frames, progress, f"writing {Path(targets[0][0]).name}" if targets else "")
+        stack.callback(bar.close)  # closed before the writers commit
+        for chunk in chunks:
+            for w in writers:
+                w.add(chunk)
+            bar.update(chunk.num_frames)
     return [w.path for w in writers]
