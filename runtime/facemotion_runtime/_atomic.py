@@ -3,7 +3,7 @@
 A crash or an error half-way leaves the destination untouched and no temporary behind; parent folders a
 write created are removed again if it fails. :class:`AtomicFile` and :class:`AtomicDir` are the open /
 commit / abort objects the chunk writers (:mod:`facemotion_runtime.writers`) hold across many calls;
-:func:`atomic_path` and :func:`atomic_dir` are the same as ``with`` blocks.
+:func:`atomic_path` is a file as a ``with`` block.
 
 A folder replaces an existing folder in one step on Linux (``renameat2(RENAME_EXCHANGE)``, then the old
 copy is removed from its temporary name), so concurrent writers of one folder never see it absent and
@@ -262,18 +262,3 @@ class AtomicDir:
             shutil.rmtree(self.tmp, ignore_errors=True)
         remove_created(self._created)
         self._created = []
-
-
-@contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary folder next to ``path``; it replaces ``path`` if the block succeeds."""
-    d = AtomicDir(path)
-    try:
-        yield d.tmp
-    except OSError as exc:
-        d.abort()
-        raise os_error(path, exc) from None
-    except BaseException:
-        d.abort()
-        raise
-    d.commit()
