@@ -78,6 +78,30 @@ def test_a_registered_format_serves_every_caller(fm, tmp_path):
         del writers.FORMATS["labels"]
 
 
+def test_a_second_format_for_one_suffix_is_asked_for_by_name(tmp_path):
+    """E.g. an ARKit-layout .glb beside ours: `format=` selects it, the suffix alone still selects glb."""
+
+    class Other(ChunkWriter):
+        def _add(self, chunk):
+            pass
+
+        def _commit(self):
+            self.path.write_text("other")
+
+        def _abort(self):
+            pass
+
+    writers.register_format("other_glb", Other, suffixes=[".glb"], infer=False)
+    try:
+        assert _seq().save(tmp_path / "a.glb", format="other_glb").read_text() == "other"
+        assert _seq().save(tmp_path / "b.glb").read_bytes()[:4] == b"glTF"
+        with pytest.raises(OutputError, match="has the suffix of format glb but format npz was asked"):
+            _seq().save(tmp_path / "c.glb", format="npz")
+        assert str(writers.unknown_format("x")).count(".glb") == 1
+    finally:
+        del writers.FORMATS["other_glb"]
+
+
 def test_npz_layout_is_that_of_savez(tmp_path):
     seq = _seq(7)
     seq.save(tmp_path / "a.npz")

@@ -12,7 +12,9 @@ The protocol (:mod:`~facemotion_runtime.writers.base`)::
     # committed atomically on exit; an exception inside the block leaves nothing behind
 
 A format is registered with :func:`register_format` (name, writer class or ``"module:Class"`` inside this
-package, the path suffixes that select it, whether it is a folder). Built in:
+package, the path suffixes it writes, whether a path's suffix alone selects it (``infer``), whether it is a
+folder). Several formats may write one suffix (e.g. a second ``.glb`` layout): one of them is inferred
+from the suffix, the others are asked for by ``format=``. Built in:
 
 =======  ==========================  =====================================================
 name     path                        writer
@@ -54,9 +56,10 @@ class Format:
 
     name: str
     writer: type[ChunkWriter] | str  # a class, or "module:Class" relative to this package
-    suffixes: tuple[str, ...] = ()  # path suffixes that select it ('.npz'); none for folder formats
+    suffixes: tuple[str, ...] = ()  # path suffixes it writes ('.npz'); none for folder formats
     folder: bool = False
     summary: str = ""
+    infer: bool = True  # a path with one of ``suffixes`` selects this format when none is asked for
 
     def load(self) -> type[ChunkWriter]:
         if isinstance(self.writer, str):
@@ -72,9 +75,10 @@ _REFUSED_SUFFIXES = {".gltf": "gltf"}
 
 
 def register_format(name: str, writer: type[ChunkWriter] | str, *, suffixes: Iterable[str] = (),
-                    folder: bool = False, summary: str = "") -> Format:
-    """Add (or replace) the output format ``name``; ``suffixes`` select it from a path."""
-    fmt = Format(name.lower(), writer, tuple(s.lower() for s in suffixes), folder, summary)
+                    folder: bool = False, summary: str = "", infer: bool = True) -> Format:
+    """Add (or replace) the output format ``name`` writing paths with ``suffixes``; with ``infer`` (the
+    default) those suffixes select it when no format is asked for."""
+    fmt = Format(name.lower(), writer, tuple(s.lower() for s in suffixes), folder, summary, infer)
     FORMATS[fmt.name] = fmt
     return fmt
 
@@ -88,12 +92,13 @@ register_format("png", ".previews:SheetWriter", suffixes=[".png"], summary="a PN
 
 
 def _by_suffix() -> dict[str, str]:
-    return {s: f.name for f in FORMATS.values() for s in f.suffixes}
+    """The format a suffix selects (formats registered with ``infer``)."""
+    return {s: f.name for f in FORMATS.values() if f.infer for s in f.suffixes}
 
 
 def describe_formats() -> str:
     """The formats in words, for messages: '.npz, .glb, ..., or a folder with format obj/ply'."""
-    files = [s for f in FORMATS.values() if not f.folder for s in f.suffixes]
+    files = list(dict.fromkeys(s for f in FORMATS.values() if not f.folder for s in f.suffixes))
     folders = [f.name for f in FORMATS.values() if f.folder]
     return f"{', '.join(files)}, or a folder with format {'/'.join(folders)}"
 
@@ -106,7 +111,8 @@ def unknown_format(name: str) -> OutputError:
 def resolve_format(path: str | os.PathLike, format: str | None = None) -> Format:
     """The format of an output: ``format`` if given, else the path's suffix (none: a folder of OBJ frames).
 
-    A path whose suffix names another format than ``format`` is refused (e.g. npz written to ``x.glb``).
+    A path whose suffix belongs to another format and not to ``format`` is refused (e.g. npz written
+    to ``x.glb``).
     """
     suffix = absolute(path).suffix.lower()
     by_suffix = _by_suffix()
@@ -122,7 +128,7 @@ def resolve_format(path: str | os.PathLike, format: str | None = None) -> Format
     if suffix in _REFUSED_SUFFIXES:
         raise OutputError(REFUSED[_REFUSED_SUFFIXES[suffix]])
     other = by_suffix.get(suffix)
-    if other is not None and other != name:
+    if other is not None and suffix not in FORMATS[name].suffixes:
         raise OutputError(f"output {path} has the suffix of format {other} but format {name} was asked; "
                           f"make them agree (e.g. {Path(path).with_suffix(FORMATS[name].suffixes[0]).name})"
                           if FORMATS[name].suffixes else

@@ -29,5 +29,4 @@ class GlbChunkWriter(ChunkWriter):
         self._glb.close()
 
     def _abort(self) -> None:
-        if not self._glb._closed:
-            self._glb.abort()
+        self._glb.abort()  # idempotent
