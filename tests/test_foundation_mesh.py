@@ -109,8 +109,9 @@ def test_sequence_npz_and_frames(tmp_path, grid):
     assert back.landmarks.shape == (4, 10, 3)
     for fmt in ("obj", "ply"):
         out = seq.save(tmp_path / f"frames_{fmt}", format=fmt)
-        files = sorted(out.iterdir())
+        files = sorted(out.glob("frame_*"))
         assert [p.name for p in files] == [f"frame_{t:05d}.{fmt}" for t in range(4)]
+        assert sorted(p.name for p in out.iterdir() if p not in files) == [".facemotion-frames.json"]
         np.testing.assert_allclose(read_mesh(files[2]).vertices, seq.vertices[2], atol=1e-4)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
