@@ -135,7 +135,7 @@ def test_unwritable_output(tmp_path, grid):
 
 
 def test_failed_frame_write_leaves_nothing(tmp_path, grid, monkeypatch):
-    import facemotion_runtime.sequence as sequence_module
+    import facemotion_runtime.writers.frames as sequence_module
 
     calls = {"n": 0}
     real = sequence_module.write_mesh
@@ -147,7 +147,7 @@ def test_failed_frame_write_leaves_nothing(tmp_path, grid, monkeypatch):
         return real(path, v, f)
 
     monkeypatch.setattr(sequence_module, "write_mesh", flaky)
-    with pytest.raises(OutputError):
+    with pytest.raises(OutputError, match="No space left on device; free some disk space"):
         _sequence(grid).save(tmp_path / "frames", format="obj")
     assert list(tmp_path.iterdir()) == []
 
