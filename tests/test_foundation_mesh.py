@@ -109,8 +109,9 @@ def test_sequence_npz_and_frames(tmp_path, grid):
     assert back.landmarks.shape == (4, 10, 3)
     for fmt in ("obj", "ply"):
         out = seq.save(tmp_path / f"frames_{fmt}", format=fmt)
-        files = sorted(out.iterdir())
+        files = sorted(out.glob("frame_*"))
         assert [p.name for p in files] == [f"frame_{t:05d}.{fmt}" for t in range(4)]
+        assert sorted(p.name for p in out.iterdir() if p not in files) == [".facemotion-frames.json"]
         np.testing.assert_allclose(read_mesh(files[2]).vertices, seq.vertices[2], atol=1e-4)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
@@ -134,7 +135,7 @@ def test_unwritable_output(tmp_path, grid):
 
 
 def test_failed_frame_write_leaves_nothing(tmp_path, grid, monkeypatch):
-    import facemotion_runtime.sequence as sequence_module
+    import facemotion_runtime.writers.frames as sequence_module
 
     calls = {"n": 0}
     real = sequence_module.write_mesh
@@ -146,7 +147,7 @@ def test_failed_frame_write_leaves_nothing(tmp_path, grid, monkeypatch):
         return real(path, v, f)
 
     monkeypatch.setattr(sequence_module, "write_mesh", flaky)
-    with pytest.raises(OutputError):
+    with pytest.raises(OutputError, match="No space left on device; free some disk space"):
         _sequence(grid).save(tmp_path / "frames", format="obj")
     assert list(tmp_path.iterdir()) == []
 
