@@ -1,0 +1,292 @@
+"""Compact dense ``.glb``: any dense sequence as a small basis of morph targets plus a weights animation.
+
+The displacements ``D`` (T x 3N) of the frames from the base are written as ``D ~ W V``: ``V`` the top
+right singular vectors of ``D`` (K morph targets) and ``W`` (T x K) the weights animation, with the rank
+``K`` the smallest for which the **largest per-vertex error over every frame** stays within
+``tolerance_mm`` (default 0.05 mm), measured on what the file stores (quantization included).
+
+Bounded memory, two passes over a spool:
+
+1. :meth:`CompactGlbWriter.add` spools each chunk's displacements (float32) to a hidden temporary file
+   next to the output and folds them into an incremental SVD (Gram of the retained basis and the new
+   rows, an eigen-decomposition of at most ``(max_rank + block)`` squared, the basis truncated to
+   ``max_rank``): memory is ``O((max_rank + block) x 3N)`` whatever the sequence length.
+2. :meth:`~CompactGlbWriter.close` reads the spool back block by block, projects it on the basis
+   (``W = D V^T``) and picks the rank by bisection per block (the feasible rank only grows), then checks
+   the chosen rank on every frame again and writes the file (:mod:`facemotion_runtime.morph_glb`).
+
+Targets are scaled so that every weight lies in [-1, 1]. The one-target-per-frame layout of
+:class:`facemotion_runtime.gltf.GlbWriter` stays available (``layout="per_frame"``).
+:func:`estimate_compact_glb_bytes` sizes a file before the work (worst case: rank ``min(T, max_rank)``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, OutputError
+from .glb_io import AtomicSpool
+from .gltf import NORMAL_MODES, UNIT_TO_METRES, GlbWriter, vertex_normals
+from .morph_glb import dequantized_targets, quantize_targets, quantize_unit, quantized_frame, write_morph_glb
+
+LAYOUTS = ("basis", "per_frame")
+DEFAULT_MAX_RANK = 256
+_BLOCK = 128  # frames folded into the incremental SVD at once, and read back per block
+
+
+class IncrementalBasis:
+    """Top right singular vectors of a matrix fed row block by row block (float64, rank <= ``max_rank``)."""
+
+    def __init__(self, dim: int, max_rank: int = DEFAULT_MAX_RANK, block: int = _BLOCK) -> None:
+        self.dim, self.max_rank, self.block = dim, int(max_rank), int(block)
+        self.rows = np.zeros((0, dim))  # B = S V^T: rows orthogonal, norms the singular values
+        self.s2 = np.zeros(0)
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
+        self.dropped = 0.0  # sum of the squared singular values truncated away
+
+    def add(self, rows: np.ndarray) -> None:
+        self._pending.append(np.asarray(rows, dtype=np.float64).reshape(-1, self.dim))
+        self._pending_rows += len(self._pending[-1])
+        if self._pending_rows >= self.block:
+            self._fold()
+
+    def _fold(self) -> None:
+        if not self._pending:
+            return
+        c = np.concatenate(self._pending, 0)
+        self._pending, self._pending_rows = [], 0
+        bc = self.rows @ c.T
+        r = len(self.rows)
+        g = np.empty((r + len(c),) * 2)
+        g[:r, :r] = np.diag(self.s2)
+        g[:r, r:], g[r:, :r] = bc, bc.T
+        g[r:, r:] = c @ c.T
+        lam, q = np.linalg.eigh(g)
+        lam, q = lam[::-1], q[:, ::-1]
+        keep = int(np.count_nonzero(lam > max(lam[0], 0.0) * 1e-13))
+        keep = min(keep, self.max_rank)
+        self.dropped += float(np.clip(lam[keep:], 0, None).sum())
+        self.rows = q[:r, :keep].T @ self.rows + q[r:, :keep].T @ c
+        self.s2 = np.clip(lam[:keep], 0, None)
+
+    def basis(self) -> np.ndarray:
+        """Orthonormal rows ``V`` (r, dim), by decreasing singular value."""
+        self._fold()
+        if not len(self.rows):
+            return np.zeros((0, self.dim))
+        v = self.rows / np.sqrt(np.maximum(self.s2, 1e-300))[:, None]
+        q, rr = np.linalg.qr(v.T)  # re-orthonormalise (keeps the order)
+        return (q * np.sign(np.diag(rr))[None, :]).T
+
+
+def _block_error(c: np.ndarray, w: np.ndarray, v: np.ndarray) -> float:
+    """Largest per-vertex error of ``c ~ w v`` (rows are frames of N x 3 coordinates)."""
+    r = c - w @ v if len(v) else c
+    return float(np.sqrt((r.reshape(len(r), -1, 3) ** 2).sum(-1).max())) if len(r) else 0.0
+
+
+def _smallest_rank(c, w, v, lo: int, tol: float) -> int:
+    """Smallest rank ``k >= lo`` whose error on this block is within ``tol`` (bisection; ``len(v)`` if none)."""
+    hi = len(v)
+    if _block_error(c, w[:, :lo], v[:lo]) <= tol:
+        return lo
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _block_error(c, w[:, :mid], v[:mid]) <= tol:
+            hi = mid
+        else:
+            lo = mid + 1
+    return hi
+
+
+class CompactGlbWriter:
+    """Stream a dense sequence into a compact ``.glb`` (a morph-target basis plus weights).
+
+    ``faces`` (F, 3); ``base`` (N, 3) in ``units`` (default: the first frame added). Frames come through
+    :meth:`add` as ``(t, N, 3)`` arrays or Sequence chunks. ``tolerance_mm`` bounds the largest
+    per-vertex error; ``max_rank`` caps the basis (if the tolerance is not reached at the cap the file
+    is written at the cap and :attr:`max_error_mm` says what was reached). ``quantize`` uses
+    ``KHR_mesh_quantization``. After :meth:`close`: :attr:`rank`, :attr:`max_error_mm`.
+    """
+
+    def __init__(self, path: str | os.PathLike, faces: np.ndarray, *, base: np.ndarray | None = None,
+                 fps: float = 30.0, units: str = "mm", normals: str | None = "base",
+                 tolerance_mm: float = 0.05, max_rank: int = DEFAULT_MAX_RANK, quantize: bool = False,
+                 layout: str = "basis", landmark_indices: np.ndarray | None = None, name: str = "face") -> None:
+        if layout not in LAYOUTS:
+            raise InputError(f"unknown .glb layout '{layout}'; use one of {LAYOUTS}")
+        if units not in UNIT_TO_METRES:
+            raise InputError(f"unknown units '{units}'; use one of {sorted(UNIT_TO_METRES)}")
+        if normals not in NORMAL_MODES or (layout == "basis" and normals == "animated"):
+            raise InputError(f"normals must be 'base' or None for a compact .glb, got {normals!r}")
+        if not fps > 0 or not tolerance_mm > 0 or max_rank < 1:
+            raise InputError(f"fps and tolerance_mm must be > 0 and max_rank >= 1 "
+                             f"(got {fps}, {tolerance_mm}, {max_rank})")
+        self.path, self.fps, self.units, self.layout, self.name = Path(path), float(fps), units, layout, name
+        self.faces = np.asarray(faces, dtype=np.int64)
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or len(self.faces) == 0:
+            raise InputError(f"faces must be (F, 3) triangles, got {self.faces.shape}")
+        self.normals, self.quantize, self.max_rank = normals, bool(quantize), int(max_rank)
+        self.tolerance = tolerance_mm * 1e-3 / UNIT_TO_METRES[units]  # in the frames' units
+        self.landmark_indices = None if landmark_indices is None else np.asarray(landmark_indices)
+        self.base = None if base is None else self._check(np.asarray(base)[None])[0].astype(np.float64)
+        self.labels: list[str] = []
+        self.rank: int | None = None
+        self.max_error_mm: float | None = None
+        self._closed = False
+        self._dense = None
+        if layout == "per_frame":
+            self._dense = GlbWriter(path, faces, base=base, fps=fps, units=units, normals=normals,
+                                    landmark_indices=landmark_indices, name=name)
+            return
+        self._spool = AtomicSpool(self.path)
+        self._svd: IncrementalBasis | None = None
+
+    def _check(self, v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=np.float64)
+        n = None if self.base is None else len(self.base)
+        if v.ndim != 3 or v.shape[-1] != 3 or (n is not None and v.shape[1] != n):
+            raise InputError(f"frames must have shape {'(t, N, 3)' if n is None else f'(t, {n}, 3)'}, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise InputError("frames hold NaN or inf coordinates")
+        if self.faces.max() >= v.shape[1]:
+            raise InputError(f"faces point past the {v.shape[1]} vertices of the frames")
+        return v
+
+    def add(self, chunk, labels: list[str] | None = None) -> None:
+        """Append frames: ``(t, N, 3)`` / ``(N, 3)`` in ``units``, or a Sequence chunk (its vertices, labels)."""
+        if self._closed:
+            raise OutputError("this CompactGlbWriter is closed; create a new one")
+        v = np.asarray(getattr(chunk, "vertices", chunk))
+        labels = getattr(chunk, "labels", None) if labels is None else labels
+        v = v[None] if v.ndim == 2 else v
+        labels = [""] * len(v) if labels is None else [str(s) for s in labels]
+        if len(labels) != len(v):
+            raise InputError(f"{len(v)} frames but {len(labels)} labels")
+        if self._dense is not None:
+            self._dense.add(v, labels)
+            self.labels.extend(labels)
+            return
+        v = self._check(v)
+        if self.base is None:
+            self.base = v[0].copy()
+        d = (v - self.base).reshape(len(v), -1).astype(np.float32)
+        if self._svd is None:
+            self._svd = IncrementalBasis(d.shape[1], self.max_rank)
+        self._spool.write(d)
+        self._svd.add(d)
+        self.labels.extend(labels)
+
+    def abort(self) -> None:
+        """Drop everything (the spool included); no file is written."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._dense is not None:
+            self._dense.abort()
+        else:
+            self._spool.close()
+
+    def __enter__(self) -> CompactGlbWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()
+
+    def close(self) -> Path:
+        """Choose the rank, write the ``.glb`` atomically and return its path."""
+        if self._closed:
+            raise OutputError("this CompactGlbWriter is already closed")
+        if not self.labels:
+            self.abort()
+            raise InputError("no frames were added; a glTF animation needs at least one frame")
+        if self._dense is not None:
+            self._closed = True
+            self.rank, self.max_error_mm = len(self.labels), 0.0
+            return self._dense.close()
+        try:
+            return self._write()
+        finally:
+            self.abort()
+
+    # -- the second pass ---------------------------------------------------------------------------
+    def _blocks(self):
+        """Spooled displacements block by block, from the base as stored (quantized or not)."""
+        for c in self._spool.read_rows((3 * len(self.base),), "<f4", _BLOCK):
+            yield c + self._offset
+
+    def _write(self) -> Path:
+        scale = UNIT_TO_METRES[self.units]
+        v = self._svd.basis().astype(np.float32)  # (r, 3N) in the frames' units
+        base_m = self.base * scale
+        offset = np.zeros(v.shape[1], np.float32)  # base - stored base (the base's quantization error)
+        if self.quantize:
+            centre, qscale = quantized_frame(base_m)
+            q, amp = quantize_targets(v.reshape(len(v), -1, 3) * scale, qscale)
+            stored = (dequantized_targets(q, amp, qscale) / scale).reshape(len(v), -1).astype(np.float32)
+            base_q = centre + np.maximum(quantize_unit((base_m - centre) / qscale) / 32767.0, -1.0) * qscale
+            offset = ((base_m - base_q) / scale).reshape(-1).astype(np.float32)
+        else:
+            stored = v
+        self._offset = offset
+        weights, rank = [], 0
+        for c in self._blocks():  # project, and grow the rank until every block is within tolerance
+            w = c @ v.T
+            rank = _smallest_rank(c, w, stored, rank, self.tolerance)
+            weights.append(w)
+        w_all = np.concatenate(weights, 0)
+        rank = max(rank, 1) if len(v) else 0
+        while True:  # check the chosen rank on every frame (the bisection assumed a monotone error)
+            err = max(_block_error(c, w_all[i:i + len(c), :rank], stored[:rank])
+                      for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()))
+            if err <= self.tolerance or rank >= len(v):
+                break
+            rank = min(len(v), rank + max(1, rank // 8))
+        self.rank, self.max_error_mm = rank, err * scale * 1e3
+        return self._write_file(base_m, v[:rank], w_all[:, :rank], scale)
+
+    def _write_file(self, base_m, v, w, scale) -> Path:
+        n = len(base_m)
+        if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
+            v, w = np.zeros((1, 3 * n), np.float32), np.zeros((len(self.labels), 1), np.float32)
+        amp = np.abs(w).max(0)
+        amp = np.where(amp > 0, amp, 1.0).astype(np.float32)
+        targets = (v * amp[:, None]).reshape(len(v), n, 3) * scale  # weights in [-1, 1]
+        normals = None if self.normals is None else vertex_normals(base_m, self.faces)
+        extras = {} if self.landmark_indices is None else {"landmark_indices": self.landmark_indices.tolist()}
+        return write_morph_glb(
+            self.path, base=base_m, faces=self.faces, targets=targets, weights=w / amp[None, :], fps=self.fps,
+            target_names=[f"basis_{j:03d}" for j in range(len(v))], normals=normals, quantize=self.quantize,
+            name=self.name, mesh_extras=extras,
+            asset_extras={"units": "metres", "source_units": self.units,
+                          "note": f"coordinates converted from {self.units} to metres"},
+            scene_extras={"fps": self.fps, "num_frames": len(self.labels), "labels": self.labels,
+                          "layout": "svd_basis", "rank": self.rank, "max_error_mm": self.max_error_mm,
+                          "tolerance_mm": self.tolerance * scale * 1e3})
+
+
+def write_compact_glb(sequence, path: str | os.PathLike, *, base: np.ndarray | None = None, **kwargs) -> Path:
+    """Write a :class:`~facemotion_runtime.sequence.Sequence` as a compact ``.glb`` (see the module notes)."""
+    with CompactGlbWriter(path, sequence.faces, base=base, fps=sequence.fps, units=sequence.units,
+                          landmark_indices=sequence.landmark_indices, **kwargs) as w:
+        for i in range(0, sequence.num_frames, _BLOCK):
+            w.add(sequence.vertices[i:i + _BLOCK], sequence.labels[i:i + _BLOCK])
+    return Path(path)
+
+
+def estimate_compact_glb_bytes(num_vertices: int, num_faces: int, num_frames: int, *, rank: int | None = None,
+                               max_rank: int = DEFAULT_MAX_RANK, quantize: bool = False,
+                               normals: bool = True) -> int:
+    """Bytes of a compact ``.glb`` (JSON excluded): worst-case rank ``min(T, max_rank)`` unless given."""
+    k = max(1, min(num_frames, max_rank) if rank is None else rank)
+    vertex = 8 if quantize else 12
+    mesh = num_vertices * vertex + (num_vertices * 12 if normals else 0)
+    mesh += num_faces * 3 * (2 if num_vertices <= 65535 else 4)
+    return int(mesh + k * num_vertices * vertex + (num_frames + 1) * (k + 1) * 4)

@@ -1,0 +1,176 @@
+"""A ``.glb`` of one mesh with a few morph targets played by a weights animation (any basis).
+
+Layout: one scene, one node, one mesh, one triangle primitive with ``POSITION`` (the base), optional
+``NORMAL`` (base normals) and ``indices``; ``K`` morph targets (``POSITION`` deltas) named in
+``mesh.extras.targetNames``; one ``LINEAR`` weights animation keyed at ``t = i / fps`` for the ``T``
+frames plus one key at ``T / fps`` repeating the last frame, so the clip lasts ``T / fps`` seconds and
+the last frame is held for one frame period. The vertices at key ``i`` are ``base + weights[i] @ targets``.
+Its size is about ``K x N x 12`` bytes of targets plus ``(T + 1) x K x 4`` of weights.
+
+With ``quantize=True`` the file uses ``KHR_mesh_quantization``: base positions and target deltas are
+int16 *normalized* (a vertex attribute is padded to 8 bytes), the node's ``translation``/``scale`` map
+them back to metres, and each target is stored at its own full int16 range with its amplitude moved
+into the weights (so a small target keeps a fine step). three.js and Blender read the extension.
+
+:func:`write_morph_glb` writes such a file; :func:`read_morph_glb` reads one back (in metres).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .glb_io import (
+    ARRAY_BUFFER,
+    ELEMENT_ARRAY_BUFFER,
+    FLOAT,
+    SHORT,
+    UNSIGNED_INT,
+    UNSIGNED_SHORT,
+    BinBuilder,
+    accessor_array,
+    read_glb_chunks,
+    write_glb_file,
+)
+
+QUANTIZATION_EXT = "KHR_mesh_quantization"
+_I16 = 32767.0
+
+
+def quantize_unit(x: np.ndarray) -> np.ndarray:
+    """Values in [-1, 1] as normalized int16 (glTF decodes ``max(q / 32767, -1)``)."""
+    return np.clip(np.round(np.asarray(x, dtype=np.float64) * _I16), -32767, 32767).astype("<i2")
+
+
+def quantized_frame(base: np.ndarray) -> tuple[np.ndarray, float]:
+    """The node ``translation`` (bounding-box centre) and uniform ``scale`` that map [-1, 1] onto ``base``."""
+    lo, hi = base.min(0), base.max(0)
+    centre = (lo + hi) / 2.0
+    scale = float(max((hi - lo).max() / 2.0, 1e-9)) * (1.0 + 1e-6)
+    return centre, scale
+
+
+def quantize_targets(targets: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-target int16 deltas at full range and the factors ``a_k`` (stored weight = weight x a_k)."""
+    local = np.asarray(targets, dtype=np.float64) / scale
+    amp = np.abs(local).reshape(len(local), -1).max(1) if len(local) else np.zeros(0)
+    amp = np.where(amp > 0, amp, 1.0)
+    return quantize_unit(local / amp[:, None, None]), amp
+
+
+def dequantized_targets(q: np.ndarray, amp: np.ndarray, scale: float) -> np.ndarray:
+    """The deltas (metres) that quantized targets ``q`` played at weight ``1 / a_k`` stand for."""
+    return np.maximum(q.astype(np.float64) / _I16, -1.0) * (amp * scale)[:, None, None]
+
+
+def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndarray, targets: np.ndarray,
+                    weights: np.ndarray, fps: float, target_names: list[str], normals: np.ndarray | None = None,
+                    quantize: bool = False, name: str = "face", asset_extras: dict | None = None,
+                    scene_extras: dict | None = None, mesh_extras: dict | None = None,
+                    animation_name: str = "expression") -> Path:
+    """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``."""
+    base = np.asarray(base, dtype=np.float64)
+    targets = np.asarray(targets, dtype=np.float32)
+    weights = np.asarray(weights, dtype=np.float32)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = len(base)
+    if targets.ndim != 3 or targets.shape[1:] != (n, 3) or len(targets) == 0:
+        raise InputError(f"targets must be (K >= 1, {n}, 3), got {targets.shape}")
+    k = len(targets)
+    if weights.ndim != 2 or weights.shape[1] != k or len(weights) == 0:
+        raise InputError(f"weights must be (T >= 1, {k}), got {weights.shape}")
+    if len(target_names) != k:
+        raise InputError(f"{k} targets but {len(target_names)} target names")
+    if not (np.all(np.isfinite(targets)) and np.all(np.isfinite(weights)) and np.all(np.isfinite(base))):
+        raise InputError("base, targets or weights hold NaN or inf; fix the input before writing")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0 or faces.min() < 0 or faces.max() >= n:
+        raise InputError(f"faces must be (F, 3) triangles into {n} vertices, got {faces.shape}")
+    if not fps > 0:
+        raise InputError(f"fps must be > 0, got {fps}")
+    gltf: dict = {"asset": {"version": "2.0", "generator": "facemotion-runtime"}
+                  | ({"extras": asset_extras} if asset_extras else {})}
+    out = BinBuilder(gltf)
+    node: dict = {"mesh": 0, "name": name}
+    if quantize:
+        centre, scale = quantized_frame(base)
+        node["translation"] = [float(x) for x in centre]
+        node["scale"] = [scale] * 3
+        pos = out.accessor(quantize_unit((base - centre) / scale), SHORT, "VEC3", target=ARRAY_BUFFER,
+                           normalized=True, bounds=True, stride=8)
+        q, amp = quantize_targets(targets, scale)
+        stored_weights = weights * amp.astype(np.float32)[None, :]
+        tgt = [{"POSITION": out.accessor(q[j], SHORT, "VEC3", target=ARRAY_BUFFER, normalized=True, bounds=True,
+                                         stride=8)} for j in range(k)]
+        gltf["extensionsUsed"] = [QUANTIZATION_EXT]
+        gltf["extensionsRequired"] = [QUANTIZATION_EXT]
+    else:
+        pos = out.accessor(base.astype(np.float32), FLOAT, "VEC3", target=ARRAY_BUFFER, bounds=True)
+        stored_weights = weights
+        tgt = [{"POSITION": out.accessor(targets[j], FLOAT, "VEC3", target=ARRAY_BUFFER, bounds=True)}
+               for j in range(k)]
+    attrs = {"POSITION": pos}
+    if normals is not None:
+        attrs["NORMAL"] = out.accessor(np.asarray(normals, dtype=np.float32), FLOAT, "VEC3", target=ARRAY_BUFFER)
+    itype = UNSIGNED_SHORT if n <= 65535 else UNSIGNED_INT
+    indices = out.accessor(faces.ravel(), itype, "SCALAR", target=ELEMENT_ARRAY_BUFFER)
+    t = len(weights)
+    times = (np.arange(t + 1, dtype=np.float64) / fps).astype(np.float32)
+    keyed = np.concatenate([stored_weights, stored_weights[-1:]], 0)  # hold the last frame one period
+    t_acc = out.accessor(times, FLOAT, "SCALAR", bounds=True)
+    w_acc = out.accessor(keyed.ravel(), FLOAT, "SCALAR")
+    gltf |= {
+        "scene": 0,
+        "scenes": [{"nodes": [0]} | ({"extras": scene_extras} if scene_extras else {})],
+        "nodes": [node],
+        "meshes": [{"name": name, "weights": [0.0] * k,
+                    "primitives": [{"attributes": attrs, "indices": indices, "mode": 4, "targets": tgt}],
+                    "extras": {"targetNames": list(target_names)} | (mesh_extras or {})}],
+        "animations": [{"name": animation_name,
+                        "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
+                        "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"}]}],
+        "buffers": [{"byteLength": out.length}],
+    }
+    return write_glb_file(path, gltf, out.blocks, out.length)
+
+
+@dataclass
+class MorphGlb:
+    """A single-mesh morph ``.glb`` read back, in metres (node translation/scale applied)."""
+
+    gltf: dict
+    base: np.ndarray  # (N, 3)
+    faces: np.ndarray  # (F, 3)
+    targets: np.ndarray  # (K, N, 3) deltas
+    times: np.ndarray  # (keys,) seconds
+    weights: np.ndarray  # (keys, K)
+
+    @property
+    def target_names(self) -> list[str]:
+        return list(self.gltf["meshes"][0].get("extras", {}).get("targetNames", []))
+
+    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Vertices at keys ``start:stop`` (metres), ``base + weights @ targets``."""
+        w = self.weights[start:stop].astype(np.float64)
+        flat = self.targets.reshape(len(self.targets), -1).astype(np.float64)
+        return self.base[None] + (w @ flat).reshape(len(w), -1, 3)
+
+
+def read_morph_glb(path: str | os.PathLike) -> MorphGlb:
+    """Read a file written by :func:`write_morph_glb` (or any single-mesh morph ``.glb`` with one animation)."""
+    gltf, binary = read_glb_chunks(path)
+    node = gltf["nodes"][gltf["scenes"][gltf.get("scene", 0)]["nodes"][0]]
+    prim = gltf["meshes"][node["mesh"]]["primitives"][0]
+    scale = np.asarray(node.get("scale", [1.0, 1.0, 1.0]))
+    shift = np.asarray(node.get("translation", [0.0, 0.0, 0.0]))
+    base = accessor_array(gltf, binary, prim["attributes"]["POSITION"]).astype(np.float64) * scale + shift
+    targets = np.stack([accessor_array(gltf, binary, t["POSITION"]).astype(np.float64) * scale
+                        for t in prim["targets"]])
+    sampler = gltf["animations"][0]["samplers"][0]
+    times = accessor_array(gltf, binary, sampler["input"])
+    weights = accessor_array(gltf, binary, sampler["output"]).reshape(len(times), len(targets))
+    faces = accessor_array(gltf, binary, prim["indices"]).astype(np.int64).reshape(-1, 3)
+    return MorphGlb(gltf, base, faces, targets, times, weights)
