@@ -28,7 +28,7 @@ import numpy as np
 
 from . import sphere
 from ._atomic import _parent_ready
-from .errors import InputError, OutputError
+from .errors import InputError, ModelError, OutputError
 from .mesh_io import Mesh, check_topology, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
@@ -293,6 +293,22 @@ class FaceMotion:
         target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
                                      source_neutral=source_neutral, source_units=source_units, align=align)
         return concat(list(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK)))
+
+    def retarget(self, character: str | os.PathLike, labels: Seq[str], out: str | os.PathLike, *,
+                 seed: int | None = None, frames: int = 30, fps: float = 30.0, name: str = "facemotion"):
+        """Animate a character's ARKit morph targets through ``labels``; write ``out`` (.glb).
+
+        The ARKit weights are the generated sequence's ``blendshapes``; see
+        :func:`facemotion_runtime.retarget.retarget_glb` (returns its report).
+        """
+        from .retarget import retarget_glb
+
+        seq = self.generate(labels, seed=seed, frames=frames, fps=fps)
+        weights = getattr(seq, "blendshapes", None)
+        if weights is None:
+            raise ModelError("these models do not solve ARKit weights; use models with ARKit shapes, or call "
+                             "facemotion_runtime.retarget.retarget_glb with your own (T, 52) weights")
+        return retarget_glb(character, weights, seq.fps, out, name=name)
 
 
 def concat(chunks: list[Sequence]) -> Sequence:

@@ -5,6 +5,7 @@
     facemotion generate --sequence neutral,bareteeth,eyebrow --out OUT [--mesh M] [--units mm] [--models DIR]
                         [--seed N] [--frames F] [--fps R] [--threads T] [--format obj|ply] [--preview P.gif|P.png]
     facemotion transfer --source TRACK.npz|FOLDER --out OUT [--mesh M] [--source-units mm] [--fps R]
+    facemotion retarget --character AVATAR.glb (--sequence LABELS | --weights W.json|W.csv) --out OUT.glb
 
 ``OUT`` is a ``.glb``, a ``.npz`` or a folder of per-frame meshes (``--format``, default obj). Every
 user error (:class:`~facemotion_runtime.errors.FaceMotionError`) prints one line on stderr and exits with
@@ -58,7 +59,48 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--source", type=Path, required=True, help="track .npz or folder of source frames")
     p.add_argument("--source-units", choices=["mm", "cm", "m"], default="mm")
     p.add_argument("--no-align", action="store_true", help="do not rotate the source onto the target")
+    _retarget_parser(sub)
     return ap
+
+
+def _retarget_parser(sub) -> None:
+    p = sub.add_parser("retarget", help="animate a character's ARKit morph targets (.glb in, .glb out)")
+    _common(p)
+    p.add_argument("--character", type=Path, required=True, help="character .glb/.gltf with ARKit-named targets")
+    p.add_argument("--out", type=Path, required=True, help="output .glb")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sequence", help="comma-separated labels, e.g. neutral,high_smile,mouth_open,neutral")
+    src.add_argument("--weights", type=Path, help="ARKit weights: a facemotion .json or a Live Link Face .csv")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=30, help="frames per transition (default 30)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate (default 30, or the weights file's)")
+    p.add_argument("--name", default="facemotion", help="name of the added animation")
+
+
+def _retarget(args: argparse.Namespace) -> None:
+    from .retarget import retarget_glb
+
+    if args.weights is not None:
+        from .arkit_files import read_arkit_csv, read_arkit_json
+
+        if args.weights.suffix.lower() == ".csv":
+            weights, times = read_arkit_csv(args.weights)
+            fps = args.fps or (round(1.0 / float(np.median(np.diff(times))), 3) if len(times) > 1 else 30.0)
+        else:
+            weights, file_fps = read_arkit_json(args.weights)
+            fps = args.fps or file_fps
+    else:
+        from .api import FaceMotion
+
+        fm = FaceMotion.load(args.models, threads=args.threads)
+        labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
+        seq = fm.generate(labels, seed=args.seed, frames=args.frames, fps=args.fps or 30.0)
+        weights, fps = getattr(seq, "blendshapes", None), seq.fps
+        if weights is None:
+            raise FaceMotionError("these models do not solve ARKit weights; use models with ARKit shapes "
+                                  "or pass --weights W.json")
+    report = retarget_glb(args.character, weights, fps, args.out, name=args.name)
+    print(report.summary(), file=sys.stderr)
 
 
 def _info(models: Path | None) -> None:
@@ -110,6 +152,8 @@ def run(args: argparse.Namespace) -> None:
 
     if args.command == "info":
         return _info(args.models)
+    if args.command == "retarget":
+        return _retarget(args)
     fm = FaceMotion.load(args.models, threads=args.threads)
     if args.command == "labels":
         print("\n".join(fm.labels))
