@@ -133,7 +133,9 @@ class CompactGlbWriter:
         self.normals, self.quantize, self.max_rank = normals, bool(quantize), int(max_rank)
         self.tolerance = tolerance_mm * 1e-3 / UNIT_TO_METRES[units]  # in the frames' units
         self.landmark_indices = None if landmark_indices is None else np.asarray(landmark_indices)
-        self.base = None if base is None else self._check(np.asarray(base)[None])[0].astype(np.float64)
+        self.base = None
+        if base is not None:
+            self.base = self._check(np.asarray(base)[None])[0].astype(np.float64)
         self.labels: list[str] = []
         self.rank: int | None = None
         self.max_error_mm: float | None = None

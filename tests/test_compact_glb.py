@@ -1,0 +1,118 @@
+"""Compact dense .glb: SVD basis within 0.05 mm of every frame, bounded-memory incremental basis, validator."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from facemotion_runtime import Sequence
+from facemotion_runtime.compact_glb import (CompactGlbWriter, IncrementalBasis, estimate_compact_glb_bytes,
+                                            write_compact_glb)
+from facemotion_runtime.errors import InputError
+from facemotion_runtime.gltf import write_glb
+from facemotion_runtime.morph_glb import read_morph_glb
+from test_gltf import _face, _validate
+
+
+def _low_rank_sequence(frames: int = 200, rank: int = 6, n_side: int = 20, seed: int = 0) -> Sequence:
+    """Frames = base + smooth curves x `rank` random fields (mm) + a 0.005 mm wobble."""
+    verts, faces = _face(n_side)
+    rng = np.random.default_rng(seed)
+    fields = rng.normal(size=(rank,) + verts.shape) * 2.0
+    t = np.linspace(0, 4 * np.pi, frames)
+    curves = np.stack([np.sin((k + 1) * t / 3 + k) for k in range(rank)], 1)
+    wobble = rng.normal(size=(frames,) + verts.shape) * 0.005 / np.sqrt(3)
+    v = verts[None] + np.einsum("tk,knc->tnc", curves, fields) + wobble
+    return Sequence(v, faces, np.arange(68) % len(verts), ["neutral"] * frames, fps=30.0, units="mm")
+
+
+def _max_error_mm(path, seq: Sequence) -> float:
+    frames = read_morph_glb(path).frames()
+    assert len(frames) == seq.num_frames + 1
+    return float(np.sqrt(((frames[:-1] * 1e3 - seq.vertices) ** 2).sum(-1)).max())
+
+
+@pytest.mark.parametrize("quantize", [False, True])
+def test_compact_glb_is_within_tolerance_small_and_valid(tmp_path, quantize):
+    seq = _low_rank_sequence()
+    path = tmp_path / "c.glb"
+    with CompactGlbWriter(path, seq.faces, fps=seq.fps, quantize=quantize) as w:
+        for i in range(0, seq.num_frames, 33):  # Sequence chunks, as the writer registry passes them
+            w.add(Sequence(seq.vertices[i:i + 33], seq.faces, seq.landmark_indices, seq.labels[i:i + 33]))
+    err = _max_error_mm(path, seq)
+    assert err <= 0.05 and w.max_error_mm == pytest.approx(err, abs=2e-4)
+    assert 6 <= w.rank <= 30  # 6 fields plus the wobble, far below 200 frames
+    issues = _validate(path)
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    dense = write_glb(seq, tmp_path / "dense.glb")
+    assert os.path.getsize(path) * 5 < os.path.getsize(dense)
+    g = read_morph_glb(path)
+    assert np.abs(g.weights).max() <= 1.0 + 1e-6  # targets carry the amplitude
+    np.testing.assert_allclose(g.times, np.arange(201) / 30.0, atol=1e-6)
+    np.testing.assert_array_equal(g.weights[-1], g.weights[-2])  # last frame held one frame period
+    assert g.gltf["scenes"][0]["extras"]["rank"] == w.rank
+    assert ("KHR_mesh_quantization" in g.gltf.get("extensionsRequired", [])) == quantize
+
+
+def test_tighter_tolerance_needs_more_targets(tmp_path):
+    seq = _low_rank_sequence(frames=120, rank=10)
+    ranks = []
+    for tol in (0.5, 0.05, 0.01):
+        with CompactGlbWriter(tmp_path / f"{tol}.glb", seq.faces, tolerance_mm=tol) as w:
+            w.add(seq.vertices)
+        assert _max_error_mm(tmp_path / f"{tol}.glb", seq) <= tol
+        ranks.append(w.rank)
+    assert ranks[0] < ranks[1] < ranks[2]
+
+
+def test_rank_cap_reports_the_error_it_reached(tmp_path):
+    seq = _low_rank_sequence(frames=80, rank=8)
+    with CompactGlbWriter(tmp_path / "cap.glb", seq.faces, max_rank=3) as w:
+        w.add(seq.vertices)
+    assert w.rank == 3 and w.max_error_mm > 0.05
+    assert w.max_error_mm == pytest.approx(_max_error_mm(tmp_path / "cap.glb", seq), rel=1e-3)
+
+
+def test_incremental_basis_spans_the_batch_svd():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(700, 12)) @ rng.normal(size=(12, 90))  # rank 12, fed in uneven blocks
+    basis = IncrementalBasis(90, max_rank=20, block=64)
+    for i in range(0, 700, 37):
+        basis.add(a[i:i + 37])
+    v = basis.basis()
+    assert v.shape == (12, 90)
+    np.testing.assert_allclose(v @ v.T, np.eye(12), atol=1e-9)
+    np.testing.assert_allclose(a - (a @ v.T) @ v, 0.0, atol=1e-8)  # the batch row space is spanned
+    s_batch = np.linalg.svd(a, compute_uv=False)[:12]
+    np.testing.assert_allclose(np.sqrt(basis.s2), s_batch, rtol=1e-9)
+
+
+def test_per_frame_layout_is_todays_writer(tmp_path):
+    seq = _low_rank_sequence(frames=12)
+    write_compact_glb(seq, tmp_path / "pf.glb", layout="per_frame")
+    write_glb(seq, tmp_path / "today.glb")
+    assert (tmp_path / "pf.glb").read_bytes() == (tmp_path / "today.glb").read_bytes()
+
+
+def test_still_sequence_and_given_base(tmp_path):
+    seq = _low_rank_sequence(frames=5)
+    still = Sequence(np.repeat(seq.vertices[:1], 5, 0), seq.faces, seq.landmark_indices, fps=30.0)
+    write_compact_glb(still, tmp_path / "still.glb")
+    assert _max_error_mm(tmp_path / "still.glb", still) < 1e-4
+    neutral = seq.vertices[0] - np.array([0, 0, 1.0], np.float32)
+    write_compact_glb(seq, tmp_path / "n.glb", base=neutral)
+    np.testing.assert_allclose(read_morph_glb(tmp_path / "n.glb").base, neutral * 1e-3, atol=1e-7)
+    assert _max_error_mm(tmp_path / "n.glb", seq) <= 0.05
+
+
+def test_failure_leaves_nothing_and_size_estimate_bounds_the_file(tmp_path):
+    seq = _low_rank_sequence(frames=40)
+    with pytest.raises(InputError, match="NaN"), CompactGlbWriter(tmp_path / "x.glb", seq.faces) as w:
+        w.add(seq.vertices[:20])
+        w.add(np.full((1, seq.num_vertices, 3), np.nan))
+    assert os.listdir(tmp_path) == []  # neither the file nor the spool
+    path = write_compact_glb(seq, tmp_path / "e.glb")
+    worst = estimate_compact_glb_bytes(seq.num_vertices, len(seq.faces), 40)
+    assert os.path.getsize(path) <= worst + 200 * 40 + 2000  # + the JSON of up to 40 targets
+    assert worst == estimate_compact_glb_bytes(seq.num_vertices, len(seq.faces), 40, rank=40)
