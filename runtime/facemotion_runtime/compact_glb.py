@@ -34,7 +34,7 @@ from .morph_glb import dequantized_targets, quantize_targets, quantize_unit, qua
 
 LAYOUTS = ("basis", "per_frame")
 DEFAULT_MAX_RANK = 256
-_BLOCK = 128  # frames folded into the incremental SVD at once, and read back per block
+_BLOCK = 256  # frames folded into the incremental SVD at once, and read back per block
 
 
 class IncrementalBasis:
@@ -78,9 +78,9 @@ class IncrementalBasis:
         self._fold()
         if not len(self.rows):
             return np.zeros((0, self.dim))
-        v = self.rows / np.sqrt(np.maximum(self.s2, 1e-300))[:, None]
-        q, rr = np.linalg.qr(v.T)  # re-orthonormalise (keeps the order)
-        return (q * np.sign(np.diag(rr))[None, :]).T
+        # the rows are orthogonal by construction (to rounding): normalising them is enough, and the
+        # writer measures the error of what it stores anyway
+        return self.rows / np.linalg.norm(self.rows, axis=1, keepdims=True).clip(1e-300)
 
 
 def _block_error(c: np.ndarray, w: np.ndarray, v: np.ndarray) -> float:
