@@ -8,8 +8,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from facemotion_runtime.arkit_files import (LLF_COLUMNS, ArkitCsvWriter, ArkitJsonWriter, llf_timecodes,
-                                            read_arkit_csv, read_arkit_json, write_arkit_csv, write_arkit_json)
+from facemotion_runtime.arkit_files import (
+    LLF_COLUMNS,
+    ArkitCsvWriter,
+    ArkitJsonWriter,
+    llf_timecodes,
+    read_arkit_csv,
+    read_arkit_json,
+    write_arkit_csv,
+    write_arkit_json,
+)
 from facemotion_runtime.arkit_glb import ArkitGlbWriter, write_arkit_glb
 from facemotion_runtime.arkit_names import ARKIT_NAMES
 from facemotion_runtime.errors import InputError

@@ -7,8 +7,12 @@ import os
 import numpy as np
 import pytest
 from facemotion_runtime import Sequence
-from facemotion_runtime.compact_glb import (CompactGlbWriter, IncrementalBasis, estimate_compact_glb_bytes,
-                                            write_compact_glb)
+from facemotion_runtime.compact_glb import (
+    CompactGlbWriter,
+    IncrementalBasis,
+    estimate_compact_glb_bytes,
+    write_compact_glb,
+)
 from facemotion_runtime.errors import InputError
 from facemotion_runtime.gltf import write_glb
 from facemotion_runtime.morph_glb import read_morph_glb

@@ -189,3 +189,29 @@ def test_cli_retarget_from_weights_file(character, tmp_path, capsys):
               "--out", str(tmp_path / "y.glb")])
     assert exc.value.code == 2
     assert "facemotion: error:" in capsys.readouterr().err and not (tmp_path / "y.glb").exists()
+
+
+def test_cli_retarget_from_labels(character, tmp_path, tmp_path_factory, capsys):
+    """--sequence plays the generated sequence's ARKit weights; models that solve none give one clear error."""
+    from _standins import cached_models
+    from facemotion_runtime.api import FaceMotion
+
+    models = cached_models(tmp_path_factory)
+    path, _ = character
+    out = tmp_path / "animated.glb"
+    args = ["retarget", "--character", str(path), "--sequence", "neutral,high_smile,mouth_open,neutral",
+            "--models", str(models), "--frames", "8", "--out", str(out)]
+    seq = FaceMotion.load(models).generate(["neutral", "high_smile", "mouth_open", "neutral"], seed=0, frames=8)
+    if getattr(seq, "blendshapes", None) is None:
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        assert exc.value.code == 2 and "do not solve ARKit weights" in capsys.readouterr().err
+        assert not out.exists()
+    else:
+        assert main(args) == 0
+        gltf, binary = read_glb_chunks(out)
+        sampler = gltf["animations"][-1]["samplers"][0]
+        names = gltf["meshes"][0]["extras"]["targetNames"]
+        played = accessor_array(gltf, binary, sampler["output"]).reshape(-1, len(names))
+        j = names.index("blendShape1.jawOpen")
+        np.testing.assert_allclose(played[:-1, j], seq.blendshapes[:, ARKIT_INDEX["jawOpen"]], atol=1e-6)
