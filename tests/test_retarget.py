@@ -215,3 +215,20 @@ def test_cli_retarget_from_labels(character, tmp_path, tmp_path_factory, capsys)
         played = accessor_array(gltf, binary, sampler["output"]).reshape(-1, len(names))
         j = names.index("blendShape1.jawOpen")
         np.testing.assert_allclose(played[:-1, j], seq.blendshapes[:, ARKIT_INDEX["jawOpen"]], atol=1e-6)
+
+
+def test_undriven_targets_keep_node_or_mesh_default_weights(character, tmp_path):
+    path, _ = character
+    gltf, binary = read_glb_chunks(path)
+    gltf["nodes"][1]["weights"] = [0.0, 0.0, 0.6]  # the teeth node overrides the mesh's 0.25 for "bulge"
+    gltf["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(binary).decode()
+    src = tmp_path / "avatar.gltf"
+    src.write_text(json.dumps(gltf))
+    w = _weights(6)
+    report = retarget_glb(src, w, 30.0, tmp_path / "out.glb")
+    out, bin_out = read_glb_chunks(report.path)
+    anim = out["animations"][report.animation]
+    sampler = next(anim["samplers"][c["sampler"]] for c in anim["channels"] if c["target"]["node"] == 1)
+    teeth = accessor_array(out, bin_out, sampler["output"]).reshape(7, 3)
+    np.testing.assert_allclose(teeth[:, 2], 0.6)
+    np.testing.assert_allclose(teeth[:-1, 0], w[:, ARKIT_INDEX["jawOpen"]], atol=1e-7)

@@ -11,7 +11,8 @@ animated by the ``(T, 52)`` weights (Apple's order, :data:`~facemotion_runtime.a
   follows the bilateral weight; a bilateral target of a split pair (``mouthSmile``) follows the mean
   of the two sides.
 * Any number of meshes, any topology: each mesh gets its own sampler driving the subset it has, with
-  one channel per node that instances it. Targets with no ARKit match keep the mesh's default weight.
+  one channel per node that instances it. Targets with no ARKit match keep their default weight (the
+  node's ``weights``, else the mesh's, else 0).
 * The animation keys ``t = i / fps`` and holds the last frame one frame period (it lasts ``T / fps``).
 * Everything else stays as it was: the new bufferViews, accessors and the animation are appended after
   the existing ones (no index changes), the BIN chunk's existing bytes are kept byte for byte and the
@@ -168,6 +169,7 @@ def retarget_glb(character_path: str | os.PathLike, weights, fps: float, out_pat
     meshes = gltf.get("meshes", [])
     drives: list[MeshDrive] = []
     columns: list[tuple[MeshDrive, np.ndarray]] = []
+    drive_mask: list[np.ndarray] = []
     used: set[int] = set()
     t = len(w)
     for m, mesh in enumerate(meshes):
@@ -190,6 +192,7 @@ def retarget_glb(character_path: str | os.PathLike, weights, fps: float, out_pat
         drives.append(drive)
         if drive.driven and nodes:
             columns.append((drive, out))
+            drive_mask.append(np.array([bool(match_target(n)) for n in names]))
     if not columns:
         found = ", ".join(f"{d.name}: {d.undriven[:3]}" for d in drives) or "no morph targets at all"
         raise InputError(f"{character_path} has no morph targets named for ARKit ({found}); name the "
@@ -198,11 +201,19 @@ def retarget_glb(character_path: str | os.PathLike, weights, fps: float, out_pat
     times = (np.arange(t + 1, dtype=np.float64) / fps).astype(np.float32)
     t_acc = builder.accessor(times, FLOAT, "SCALAR", bounds=True)
     samplers, channels = [], []
-    for drive, out in columns:
-        keyed = np.concatenate([out, out[-1:]], 0)  # hold the last frame one frame period
-        samplers.append({"input": t_acc, "output": builder.accessor(keyed.ravel(), FLOAT, "SCALAR"),
-                         "interpolation": "LINEAR"})
-        channels += [{"sampler": len(samplers) - 1, "target": {"node": n, "path": "weights"}} for n in drive.nodes]
+    for (drive, out), driven in zip(columns, drive_mask):
+        groups: dict[tuple, list[int]] = {}  # nodes with their own default weights get their own sampler
+        for n in drive.nodes:
+            own = gltf["nodes"][n].get("weights")
+            groups.setdefault(tuple(own) if own is not None and len(own) == out.shape[1] else (), []).append(n)
+        for own, nodes in groups.items():
+            played = out.copy()
+            if own:
+                played[:, ~driven] = np.asarray(own, dtype=np.float32)[~driven]
+            keyed = np.concatenate([played, played[-1:]], 0)  # hold the last frame one frame period
+            samplers.append({"input": t_acc, "output": builder.accessor(keyed.ravel(), FLOAT, "SCALAR"),
+                             "interpolation": "LINEAR"})
+            channels += [{"sampler": len(samplers) - 1, "target": {"node": n, "path": "weights"}} for n in nodes]
     animations = gltf.setdefault("animations", [])
     animations.append({"name": name, "channels": channels, "samplers": samplers})
     if not gltf.get("buffers"):
