@@ -19,6 +19,8 @@ import json
 import math
 import os
 import platform
+import shutil
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -54,6 +56,29 @@ def _chunks(fm: FaceMotion, labels: list[str], frames: int, seed: int, per_trans
             return
 
 
+_VALIDATE_JS = """
+const fs = require('fs');
+const validator = require(process.argv[1]);
+validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])), {maxIssues: 20})
+  .then((r) => { console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings})); })
+  .catch((e) => { console.error(String(e)); process.exit(2); });
+"""
+
+
+def validate(path: Path) -> dict | None:
+    """Khronos glTF validator counts (errors, warnings), or None when node / the npm package is absent."""
+    root = Path(__file__).resolve().parents[1]
+    dirs = [os.environ.get("GLTF_VALIDATOR_DIR", ""), str(root / ".ci" / "tools"), str(root / "tools")]
+    vdir = next((Path(d) / "node_modules" / "gltf-validator" for d in dirs
+                 if d and (Path(d) / "node_modules" / "gltf-validator" / "package.json").is_file()), None)
+    node = shutil.which("node")
+    if vdir is None or node is None:
+        return None
+    out = subprocess.run([node, "-e", _VALIDATE_JS, str(vdir), str(path)], capture_output=True, text=True,
+                         timeout=600)
+    return json.loads(out.stdout) if out.returncode == 0 else {"failed": out.stderr.strip()[-200:]}
+
+
 def _compact_error_mm(path: Path, fm, labels, frames, seed, per_transition) -> float:
     g = read_morph_glb(path)
     worst, i = 0.0, 0
@@ -65,7 +90,8 @@ def _compact_error_mm(path: Path, fm, labels, frames, seed, per_transition) -> f
 
 
 def measure_glb_sizes(frame_counts=FRAME_COUNTS, *, models: str | os.PathLike | None = None, seed: int = 0,
-                      per_transition: int = 30, tolerance_mm: float = 0.05, workdir: str | None = None) -> dict:
+                      per_transition: int = 30, tolerance_mm: float = 0.05, workdir: str | None = None,
+                      progress: bool = False) -> dict:
     """Sizes (bytes) and largest per-vertex errors (mm) of the .glb writers for each frame count."""
     fm = FaceMotion.load(models)
     face = fm.neutral()
@@ -101,10 +127,13 @@ def measure_glb_sizes(frame_counts=FRAME_COUNTS, *, models: str | os.PathLike | 
                 row[f"{k}_max_error_mm"] = _compact_error_mm(paths[k], fm, labels, frames, seed, per_transition)
                 row[f"{k}_ratio"] = sizes["today"] / sizes[k]
                 row[f"{k}_write_s"] = round(seconds[k], 3)
+                row[f"{k}_validator"] = validate(paths[k])
             row["today_write_s"] = round(seconds["today"], 3)
             row["compact_worst_case_estimate_bytes"] = estimate_compact_glb_bytes(
                 len(face.vertices), len(face.faces), frames)
             rows.append(row)
+            if progress:
+                print(json.dumps(row), flush=True)
             for p in paths.values():
                 p.unlink()
     return {"command": "python -m benchmarks.glb_sizes", "models": str(models or "bundled"),
@@ -120,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
-    result = measure_glb_sizes(args.frames, models=args.models, seed=args.seed)
+    result = measure_glb_sizes(args.frames, models=args.models, seed=args.seed, progress=True)
     with atomic_path(args.out) as tmp:
         tmp.write_text(json.dumps(result, indent=1) + "\n")
     for r in result["rows"]:
