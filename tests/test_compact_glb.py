@@ -120,3 +120,19 @@ def test_failure_leaves_nothing_and_size_estimate_bounds_the_file(tmp_path):
     worst = estimate_compact_glb_bytes(seq.num_vertices, len(seq.faces), 40)
     assert os.path.getsize(path) <= worst + 200 * 40 + 2000  # + the JSON of up to 40 targets
     assert worst == estimate_compact_glb_bytes(seq.num_vertices, len(seq.faces), 40, rank=40)
+
+
+def test_dropped_writers_leave_no_temporary_files(tmp_path):
+    import gc
+
+    from facemotion_runtime.arkit_files import ArkitCsvWriter
+
+    seq = _low_rank_sequence(frames=4)
+    w = CompactGlbWriter(tmp_path / "c.glb", seq.faces)
+    w.add(seq.vertices)
+    c = ArkitCsvWriter(tmp_path / "a.csv")
+    c.add(np.zeros((2, 52)))
+    assert len(os.listdir(tmp_path)) == 2  # the spool and the CSV's temporary sibling
+    del w, c
+    gc.collect()
+    assert os.listdir(tmp_path) == []

@@ -132,6 +132,12 @@ class _ChunkFile:
             self.abort()
             raise OutputError(f"cannot write {self.path}: {exc.strerror}; choose a writable path") from None
 
+    def __del__(self) -> None:  # a writer dropped without close() leaves no temporary file behind
+        try:
+            self.abort()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
     def __enter__(self):
         return self
 

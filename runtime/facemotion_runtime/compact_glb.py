@@ -193,6 +193,12 @@ class CompactGlbWriter:
         else:
             self._spool.close()
 
+    def __del__(self) -> None:  # a writer dropped without close() leaves no temporary file behind
+        try:
+            self.abort()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
     def __enter__(self) -> CompactGlbWriter:
         return self
 
