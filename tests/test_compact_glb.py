@@ -45,7 +45,7 @@ def test_compact_glb_is_within_tolerance_small_and_valid(tmp_path, quantize):
         for i in range(0, seq.num_frames, 33):  # Sequence chunks, as the writer registry passes them
             w.add(Sequence(seq.vertices[i:i + 33], seq.faces, seq.landmark_indices, seq.labels[i:i + 33]))
     err = _max_error_mm(path, seq)
-    assert err <= 0.05 and w.max_error_mm == pytest.approx(err, abs=2e-4)
+    assert err <= 0.05 and w.max_error_mm == pytest.approx(err, abs=1e-5)  # measured on what is stored
     assert 6 <= w.rank <= 30  # 6 fields plus the wobble, far below 200 frames
     issues = _validate(path)
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
@@ -57,6 +57,8 @@ def test_compact_glb_is_within_tolerance_small_and_valid(tmp_path, quantize):
     np.testing.assert_array_equal(g.weights[-1], g.weights[-2])  # last frame held one frame period
     assert g.gltf["scenes"][0]["extras"]["rank"] == w.rank
     assert ("KHR_mesh_quantization" in g.gltf.get("extensionsRequired", [])) == quantize
+    weights_acc = g.gltf["accessors"][g.gltf["animations"][0]["samplers"][0]["output"]]
+    assert weights_acc["componentType"] == (5122 if quantize else 5126)  # int16 normalized when quantized
 
 
 def test_tighter_tolerance_needs_more_targets(tmp_path):

@@ -11,9 +11,10 @@ Bounded memory, two passes over a spool:
    next to the output and folds them into an incremental SVD (Gram of the retained basis and the new
    rows, an eigen-decomposition of at most ``(max_rank + block)`` squared, the basis truncated to
    ``max_rank``): memory is ``O((max_rank + block) x 3N)`` whatever the sequence length.
-2. :meth:`~CompactGlbWriter.close` reads the spool back block by block, projects it on the basis
-   (``W = D V^T``) and picks the rank by bisection per block (the feasible rank only grows), then checks
-   the chosen rank on every frame again and writes the file (:mod:`facemotion_runtime.morph_glb`).
+2. :meth:`~CompactGlbWriter.close` reads the spool back block by block: it projects it on the basis
+   (``W = D V^T``), forms what the file will store for every candidate rank (quantized, if asked), picks
+   the rank by bisection per block (the feasible rank only grows), checks the chosen rank on every frame
+   again and writes the file (:mod:`facemotion_runtime.morph_glb`).
 
 Targets are scaled so that every weight lies in [-1, 1]. The one-target-per-frame layout of
 :class:`facemotion_runtime.gltf.GlbWriter` stays available (``layout="per_frame"``).
@@ -30,7 +31,7 @@ import numpy as np
 from .errors import InputError, OutputError
 from .glb_io import AtomicSpool
 from .gltf import NORMAL_MODES, UNIT_TO_METRES, GlbWriter, vertex_normals
-from .morph_glb import dequantized_targets, quantize_targets, quantize_unit, quantized_frame, write_morph_glb
+from .morph_glb import QuantizedMorph, quantize_morph, write_morph_glb
 
 LAYOUTS = ("basis", "per_frame")
 DEFAULT_MAX_RANK = 256
@@ -226,53 +227,50 @@ class CompactGlbWriter:
 
     # -- the second pass ---------------------------------------------------------------------------
     def _blocks(self):
-        """Spooled displacements block by block, from the base as stored (quantized or not)."""
-        for c in self._spool.read_rows((3 * len(self.base),), "<f4", _BLOCK):
-            yield c + self._offset
+        """Spooled displacements (frame units, from the unquantized base) block by block."""
+        return self._spool.read_rows((3 * len(self.base),), "<f4", _BLOCK)
 
     def _write(self) -> Path:
         scale = UNIT_TO_METRES[self.units]
-        v = self._svd.basis().astype(np.float32)  # (r, 3N) in the frames' units
         base_m = self.base * scale
-        offset = np.zeros(v.shape[1], np.float32)  # base - stored base (the base's quantization error)
+        n = len(base_m)
+        v = self._svd.basis().astype(np.float32)  # (r, 3N) orthonormal rows, frame units
+        if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
+            v = np.zeros((1, 3 * n), np.float32)
+        w_all = np.concatenate([c @ v.T for c in self._blocks()], 0)
+        # what the file stores, for every candidate rank: targets carry the amplitude, weights in [-1, 1]
+        amp = np.abs(w_all).max(0)
+        amp = np.where(amp > 0, amp, 1.0).astype(np.float32)
+        targets = (v * amp[:, None]).reshape(len(v), n, 3) * np.float32(scale)
+        weights = (w_all / amp[None, :]).astype(np.float32)
+        qm = None
         if self.quantize:
-            centre, qscale = quantized_frame(base_m)
-            q, amp = quantize_targets(v.reshape(len(v), -1, 3) * scale, qscale)
-            stored = (dequantized_targets(q, amp, qscale) / scale).reshape(len(v), -1).astype(np.float32)
-            base_q = centre + np.maximum(quantize_unit((base_m - centre) / qscale) / 32767.0, -1.0) * qscale
-            offset = ((base_m - base_q) / scale).reshape(-1).astype(np.float32)
+            qm = quantize_morph(base_m, targets, weights)
+            stored_t = (qm.targets_metres() / scale).reshape(len(v), -1).astype(np.float32)
+            stored_w = qm.weights_decoded().astype(np.float32)
+            offset = ((base_m - qm.base_metres()) / scale).reshape(-1).astype(np.float32)
         else:
-            stored = v
-        self._offset = offset
-        weights, rank = [], 0
-        for c in self._blocks():  # project, and grow the rank until every block is within tolerance
-            w = c @ v.T
-            rank = _smallest_rank(c, w, stored, rank, self.tolerance)
-            weights.append(w)
-        w_all = np.concatenate(weights, 0)
-        rank = max(rank, 1) if len(v) else 0
+            stored_t = (targets.astype(np.float64) / scale).reshape(len(v), -1).astype(np.float32)
+            stored_w, offset = weights, np.zeros(3 * n, np.float32)
+        rank = 0
+        for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()):  # bisect per block; the rank only grows
+            rank = _smallest_rank(c + offset, stored_w[i:i + len(c)], stored_t, rank, self.tolerance)
+        rank = max(rank, 1)
         while True:  # check the chosen rank on every frame (the bisection assumed a monotone error)
-            err = max(_block_error(c, w_all[i:i + len(c), :rank], stored[:rank])
+            err = max(_block_error(c + offset, stored_w[i:i + len(c), :rank], stored_t[:rank])
                       for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()))
             if err <= self.tolerance or rank >= len(v):
                 break
             rank = min(len(v), rank + max(1, rank // 8))
         self.rank, self.max_error_mm = rank, err * scale * 1e3
-        return self._write_file(base_m, v[:rank], w_all[:, :rank], scale)
-
-    def _write_file(self, base_m, v, w, scale) -> Path:
-        n = len(base_m)
-        if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
-            v, w = np.zeros((1, 3 * n), np.float32), np.zeros((len(self.labels), 1), np.float32)
-        amp = np.abs(w).max(0)
-        amp = np.where(amp > 0, amp, 1.0).astype(np.float32)
-        targets = (v * amp[:, None]).reshape(len(v), n, 3) * scale  # weights in [-1, 1]
+        if qm is not None:
+            qm = QuantizedMorph(qm.centre, qm.scale, qm.base, qm.targets[:rank], qm.weights[:, :rank])
         normals = None if self.normals is None else vertex_normals(base_m, self.faces)
         extras = {} if self.landmark_indices is None else {"landmark_indices": self.landmark_indices.tolist()}
         return write_morph_glb(
-            self.path, base=base_m, faces=self.faces, targets=targets, weights=w / amp[None, :], fps=self.fps,
-            target_names=[f"basis_{j:03d}" for j in range(len(v))], normals=normals, quantize=self.quantize,
-            name=self.name, mesh_extras=extras,
+            self.path, base=base_m, faces=self.faces, targets=targets[:rank], weights=weights[:, :rank],
+            fps=self.fps, target_names=[f"basis_{j:03d}" for j in range(rank)], normals=normals,
+            quantize=self.quantize, quantized=qm, name=self.name, mesh_extras=extras,
             asset_extras={"units": "metres", "source_units": self.units,
                           "note": f"coordinates converted from {self.units} to metres"},
             scene_extras={"fps": self.fps, "num_frames": len(self.labels), "labels": self.labels,

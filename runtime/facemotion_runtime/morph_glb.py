@@ -5,12 +5,13 @@ Layout: one scene, one node, one mesh, one triangle primitive with ``POSITION`` 
 ``mesh.extras.targetNames``; one ``LINEAR`` weights animation keyed at ``t = i / fps`` for the ``T``
 frames plus one key at ``T / fps`` repeating the last frame, so the clip lasts ``T / fps`` seconds and
 the last frame is held for one frame period. The vertices at key ``i`` are ``base + weights[i] @ targets``.
-Its size is about ``K x N x 12`` bytes of targets plus ``(T + 1) x K x 4`` of weights.
+Its size is about ``K x N x 12`` bytes of targets plus ``(T + 1) x K x 4`` of weights (8 and 2 quantized).
 
 With ``quantize=True`` the file uses ``KHR_mesh_quantization``: base positions and target deltas are
 int16 *normalized* (a vertex attribute is padded to 8 bytes), the node's ``translation``/``scale`` map
-them back to metres, and each target is stored at its own full int16 range with its amplitude moved
-into the weights (so a small target keeps a fine step). three.js and Blender read the extension.
+them back to metres; the weights are int16 normalized too, each product weight x target split evenly
+between the two (:func:`quantize_morph`), so small targets keep a fine step. three.js and Blender read
+the extension.
 
 :func:`write_morph_glb` writes such a file; :func:`read_morph_glb` reads one back (in metres).
 """
@@ -54,25 +55,66 @@ def quantized_frame(base: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, scale
 
 
-def quantize_targets(targets: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-target int16 deltas at full range and the factors ``a_k`` (stored weight = weight x a_k)."""
+@dataclass
+class QuantizedMorph:
+    """Base, targets and weights as a ``KHR_mesh_quantization`` file stores them (see :func:`quantize_morph`)."""
+
+    centre: np.ndarray  # node translation (3,)
+    scale: float  # node uniform scale
+    base: np.ndarray  # (N, 3) int16 normalized
+    targets: np.ndarray  # (K, N, 3) int16 normalized
+    weights: np.ndarray  # (T, K) int16 normalized, or float32 when they cannot fit [-1, 1]
+
+    def _unit(self, q: np.ndarray) -> np.ndarray:
+        return np.maximum(q.astype(np.float64) / _I16, -1.0)
+
+    def base_metres(self) -> np.ndarray:
+        return self.centre + self.scale * self._unit(self.base)
+
+    def targets_metres(self) -> np.ndarray:
+        """Decoded target deltas (metres): the frame is ``base + weights_decoded() @ targets_metres()``."""
+        return self.scale * self._unit(self.targets)
+
+    def weights_decoded(self) -> np.ndarray:
+        return self._unit(self.weights) if self.weights.dtype == np.int16 else self.weights.astype(np.float64)
+
+
+def quantize_morph(base: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> QuantizedMorph:
+    """Quantize base (N, 3), targets (K, N, 3) in metres and weights (T, K) to int16 normalized.
+
+    Each product ``weight x target`` of local amplitude ``P_k = max|w_k| max|t_k| / scale`` is split
+    evenly, both factors spanning ``sqrt(P_k)`` of their int16 range, so a small target keeps a fine
+    step in the target and in the weight; weights stay float32 if some ``P_k > 1``.
+    """
+    base = np.asarray(base, dtype=np.float64)
+    centre, scale = quantized_frame(base)
     local = np.asarray(targets, dtype=np.float64) / scale
-    amp = np.abs(local).reshape(len(local), -1).max(1) if len(local) else np.zeros(0)
-    amp = np.where(amp > 0, amp, 1.0)
-    return quantize_unit(local / amp[:, None, None]), amp
-
-
-def dequantized_targets(q: np.ndarray, amp: np.ndarray, scale: float) -> np.ndarray:
-    """The deltas (metres) that quantized targets ``q`` played at weight ``1 / a_k`` stand for."""
-    return np.maximum(q.astype(np.float64) / _I16, -1.0) * (amp * scale)[:, None, None]
+    w = np.asarray(weights, dtype=np.float64)
+    tau = np.abs(local).reshape(len(local), -1).max(1)
+    tau = np.where(tau > 0, tau, 1.0)
+    m = np.abs(w).max(0)
+    m = np.where(m > 0, m, 1.0)
+    p = m * tau
+    if p.max() <= 1.0:
+        beta = np.sqrt(p)
+        tq = quantize_unit(local * (beta / tau)[:, None, None])
+        wq = quantize_unit(w * (tau / beta)[None, :])
+    else:
+        tq = quantize_unit(local / tau[:, None, None])
+        wq = (w * tau[None, :]).astype(np.float32)
+    return QuantizedMorph(centre, scale, quantize_unit((base - centre) / scale), tq, wq)
 
 
 def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndarray, targets: np.ndarray,
                     weights: np.ndarray, fps: float, target_names: list[str], normals: np.ndarray | None = None,
                     quantize: bool = False, name: str = "face", asset_extras: dict | None = None,
                     scene_extras: dict | None = None, mesh_extras: dict | None = None,
-                    animation_name: str = "expression") -> Path:
-    """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``."""
+                    animation_name: str = "expression", quantized: QuantizedMorph | None = None) -> Path:
+    """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``.
+
+    ``quantize=True`` writes :func:`quantize_morph` of the inputs, or ``quantized`` when given (the
+    caller's own quantization of exactly these inputs, e.g. one whose error it has measured).
+    """
     base = np.asarray(base, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float32)
     weights = np.asarray(weights, dtype=np.float32)
@@ -96,15 +138,15 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
     out = BinBuilder(gltf)
     node: dict = {"mesh": 0, "name": name}
     if quantize:
-        centre, scale = quantized_frame(base)
-        node["translation"] = [float(x) for x in centre]
-        node["scale"] = [scale] * 3
-        pos = out.accessor(quantize_unit((base - centre) / scale), SHORT, "VEC3", target=ARRAY_BUFFER,
-                           normalized=True, bounds=True, stride=8)
-        q, amp = quantize_targets(targets, scale)
-        stored_weights = weights * amp.astype(np.float32)[None, :]
-        tgt = [{"POSITION": out.accessor(q[j], SHORT, "VEC3", target=ARRAY_BUFFER, normalized=True, bounds=True,
-                                         stride=8)} for j in range(k)]
+        qm = quantized if quantized is not None else quantize_morph(base, targets, weights)
+        if qm.targets.shape != targets.shape or qm.weights.shape != weights.shape:
+            raise InputError("the quantized morph does not match the targets and weights given")
+        node["translation"] = [float(x) for x in qm.centre]
+        node["scale"] = [qm.scale] * 3
+        pos = out.accessor(qm.base, SHORT, "VEC3", target=ARRAY_BUFFER, normalized=True, bounds=True, stride=8)
+        tgt = [{"POSITION": out.accessor(qm.targets[j], SHORT, "VEC3", target=ARRAY_BUFFER, normalized=True,
+                                         bounds=True, stride=8)} for j in range(k)]
+        stored_weights = qm.weights
         gltf["extensionsUsed"] = [QUANTIZATION_EXT]
         gltf["extensionsRequired"] = [QUANTIZATION_EXT]
     else:
@@ -121,7 +163,10 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
     times = (np.arange(t + 1, dtype=np.float64) / fps).astype(np.float32)
     keyed = np.concatenate([stored_weights, stored_weights[-1:]], 0)  # hold the last frame one period
     t_acc = out.accessor(times, FLOAT, "SCALAR", bounds=True)
-    w_acc = out.accessor(keyed.ravel(), FLOAT, "SCALAR")
+    if keyed.dtype == np.int16:  # int16 normalized weights (core glTF allows them for morph weights)
+        w_acc = out.accessor(keyed.ravel(), SHORT, "SCALAR", normalized=True)
+    else:
+        w_acc = out.accessor(keyed.ravel(), FLOAT, "SCALAR")
     gltf |= {
         "scene": 0,
         "scenes": [{"nodes": [0]} | ({"extras": scene_extras} if scene_extras else {})],
