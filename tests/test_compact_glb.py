@@ -52,7 +52,9 @@ def test_compact_glb_is_within_tolerance_small_and_valid(tmp_path, quantize):
     dense = write_glb(seq, tmp_path / "dense.glb")
     assert os.path.getsize(path) * 5 < os.path.getsize(dense)
     g = read_morph_glb(path)
-    assert np.abs(g.weights).max() <= 1.0 + 1e-6  # targets carry the amplitude
+    assert g.weights.min() >= 0.0 and g.weights.max() <= 1.0  # Blender clamps shape keys to [0, 1]
+    rest_err = np.sqrt(((g.rest() * 1e3 - seq.vertices[0]) ** 2).sum(-1)).max()
+    assert rest_err <= 0.05  # mesh.weights show the base (frame 0) at rest
     np.testing.assert_allclose(g.times, np.arange(201) / 30.0, atol=1e-6)
     np.testing.assert_array_equal(g.weights[-1], g.weights[-2])  # last frame held one frame period
     assert g.gltf["scenes"][0]["extras"]["rank"] == w.rank
@@ -108,7 +110,7 @@ def test_still_sequence_and_given_base(tmp_path):
     assert _max_error_mm(tmp_path / "still.glb", still) < 1e-4
     neutral = seq.vertices[0] - np.array([0, 0, 1.0], np.float32)
     write_compact_glb(seq, tmp_path / "n.glb", base=neutral)
-    np.testing.assert_allclose(read_morph_glb(tmp_path / "n.glb").base, neutral * 1e-3, atol=1e-7)
+    np.testing.assert_allclose(read_morph_glb(tmp_path / "n.glb").rest(), neutral * 1e-3, atol=1e-6)
     assert _max_error_mm(tmp_path / "n.glb", seq) <= 0.05
 
 

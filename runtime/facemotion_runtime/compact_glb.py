@@ -16,7 +16,9 @@ Bounded memory, two passes over a spool:
    the rank by bisection per block (the feasible rank only grows), checks the chosen rank on every frame
    again and writes the file (:mod:`facemotion_runtime.morph_glb`).
 
-Targets are scaled so that every weight lies in [-1, 1]. The one-target-per-frame layout of
+Every weight lies in [0, 1] (Blender clamps negative shape-key values): each target's weight range is
+mapped onto [0, 1], the base absorbs the offset and ``mesh.weights`` restores the neutral at rest.
+The one-target-per-frame layout of
 :class:`facemotion_runtime.gltf.GlbWriter` stays available (``layout="per_frame"``).
 :func:`estimate_compact_glb_bytes` sizes a file before the work (worst case: rank ``min(T, max_rank)``).
 """
@@ -31,7 +33,7 @@ import numpy as np
 from .errors import InputError, OutputError
 from .glb_io import AtomicSpool
 from .gltf import NORMAL_MODES, UNIT_TO_METRES, GlbWriter, vertex_normals
-from .morph_glb import QuantizedMorph, quantize_morph, write_morph_glb
+from .morph_glb import quantize_morph, write_morph_glb
 
 LAYOUTS = ("basis", "per_frame")
 DEFAULT_MAX_RANK = 256
@@ -230,52 +232,67 @@ class CompactGlbWriter:
         """Spooled displacements (frame units, from the unquantized base) block by block."""
         return self._spool.read_rows((3 * len(self.base),), "<f4", _BLOCK)
 
+    def _representation(self, v: np.ndarray, w: np.ndarray, k: int):
+        """What the file stores at rank ``k``, and the same decoded in frame units for the error check.
+
+        Weights are mapped onto [0, 1] per target (``w' = (w - lo) / span``; Blender clamps negative shape
+        key values), the targets carry ``span`` and the base absorbs ``lo``: ``base' = base + lo V``;
+        ``mesh.weights`` ``= -lo / span`` shows the base itself at rest.
+        """
+        scale = UNIT_TO_METRES[self.units]
+        n = len(self.base)
+        lo, hi = w[:, :k].min(0), w[:, :k].max(0)
+        span = np.where(hi - lo > 0, hi - lo, 1.0).astype(np.float32)
+        base_m = (self.base.reshape(-1) + lo.astype(np.float64) @ v[:k].astype(np.float64)).reshape(n, 3) * scale
+        targets = (v[:k] * span[:, None]).reshape(k, n, 3) * np.float32(scale)
+        weights = ((w[:, :k] - lo) / span).astype(np.float32)
+        rep = {"base": base_m, "targets": targets, "weights": weights, "rest": -lo / span, "quantized": None}
+        if self.quantize:
+            qm = quantize_morph(base_m, targets, weights)
+            rep["quantized"] = qm
+            base_s, t_s, w_s = qm.base_metres(), qm.targets_metres(), qm.weights_decoded()
+        else:
+            base_s, t_s, w_s = base_m.astype(np.float32), targets, weights
+        offset = (self.base - np.asarray(base_s, np.float64) / scale).reshape(-1).astype(np.float32)
+        stored_t = (np.asarray(t_s, np.float64) / scale).reshape(k, -1).astype(np.float32)
+        return rep, offset, stored_t, np.asarray(w_s, np.float32)
+
+    def _error(self, offset, stored_t, stored_w) -> float:
+        """Largest per-vertex error over every frame (frame units) of the stored representation."""
+        return max(_block_error(c + offset, stored_w[i:i + len(c)], stored_t)
+                   for i, c in zip(range(0, len(stored_w), _BLOCK), self._blocks()))
+
     def _write(self) -> Path:
         scale = UNIT_TO_METRES[self.units]
-        base_m = self.base * scale
-        n = len(base_m)
+        n = len(self.base)
         v = self._svd.basis().astype(np.float32)  # (r, 3N) orthonormal rows, frame units
         if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
             v = np.zeros((1, 3 * n), np.float32)
         w_all = np.concatenate([c @ v.T for c in self._blocks()], 0)
-        # what the file stores, for every candidate rank: targets carry the amplitude, weights in [-1, 1]
-        amp = np.abs(w_all).max(0)
-        amp = np.where(amp > 0, amp, 1.0).astype(np.float32)
-        targets = (v * amp[:, None]).reshape(len(v), n, 3) * np.float32(scale)
-        weights = (w_all / amp[None, :]).astype(np.float32)
-        qm = None
-        if self.quantize:
-            qm = quantize_morph(base_m, targets, weights)
-            stored_t = (qm.targets_metres() / scale).reshape(len(v), -1).astype(np.float32)
-            stored_w = qm.weights_decoded().astype(np.float32)
-            offset = ((base_m - qm.base_metres()) / scale).reshape(-1).astype(np.float32)
-        else:
-            stored_t = (targets.astype(np.float64) / scale).reshape(len(v), -1).astype(np.float32)
-            stored_w, offset = weights, np.zeros(3 * n, np.float32)
-        rank = 0
+        rank, search_tol = 0, self.tolerance * (0.9 if self.quantize else 0.98)  # room for rounding
         for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()):  # bisect per block; the rank only grows
-            rank = _smallest_rank(c + offset, stored_w[i:i + len(c)], stored_t, rank, self.tolerance)
+            rank = _smallest_rank(c, w_all[i:i + len(c)], v, rank, search_tol)
         rank = max(rank, 1)
-        while True:  # check the chosen rank on every frame (the bisection assumed a monotone error)
-            err = max(_block_error(c + offset, stored_w[i:i + len(c), :rank], stored_t[:rank])
-                      for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()))
+        while True:  # check what the file will store, on every frame
+            rep, offset, stored_t, stored_w = self._representation(v, w_all, rank)
+            err = self._error(offset, stored_t, stored_w)
             if err <= self.tolerance or rank >= len(v):
                 break
-            rank = min(len(v), rank + max(1, rank // 8))
+            rank = min(len(v), rank + max(1, rank // 32))
         self.rank, self.max_error_mm = rank, err * scale * 1e3
-        if qm is not None:
-            qm = QuantizedMorph(qm.centre, qm.scale, qm.base, qm.targets[:rank], qm.weights[:, :rank])
-        normals = None if self.normals is None else vertex_normals(base_m, self.faces)
+        normals = None if self.normals is None else vertex_normals(self.base * scale, self.faces)
         extras = {} if self.landmark_indices is None else {"landmark_indices": self.landmark_indices.tolist()}
         return write_morph_glb(
-            self.path, base=base_m, faces=self.faces, targets=targets[:rank], weights=weights[:, :rank],
+            self.path, base=rep["base"], faces=self.faces, targets=rep["targets"], weights=rep["weights"],
             fps=self.fps, target_names=[f"basis_{j:03d}" for j in range(rank)], normals=normals,
-            quantize=self.quantize, quantized=qm, name=self.name, mesh_extras=extras,
+            quantize=self.quantize, quantized=rep["quantized"], default_weights=rep["rest"], name=self.name,
+            mesh_extras=extras,
             asset_extras={"units": "metres", "source_units": self.units,
                           "note": f"coordinates converted from {self.units} to metres"},
             scene_extras={"fps": self.fps, "num_frames": len(self.labels), "labels": self.labels,
                           "layout": "svd_basis", "rank": self.rank, "max_error_mm": self.max_error_mm,
-                          "tolerance_mm": self.tolerance * scale * 1e3})
+                          "tolerance_mm": self.tolerance * scale * 1e3,
+                          "note": "the mesh's rest weights (mesh.weights) show the neutral base"})
 
 
 def write_compact_glb(sequence, path: str | os.PathLike, *, base: np.ndarray | None = None, **kwargs) -> Path:

@@ -64,6 +64,7 @@ class QuantizedMorph:
     base: np.ndarray  # (N, 3) int16 normalized
     targets: np.ndarray  # (K, N, 3) int16 normalized
     weights: np.ndarray  # (T, K) int16 normalized, or float32 when they cannot fit [-1, 1]
+    weight_factor: np.ndarray  # (K,) stored weight = weight x factor (before rounding)
 
     def _unit(self, q: np.ndarray) -> np.ndarray:
         return np.maximum(q.astype(np.float64) / _I16, -1.0)
@@ -97,23 +98,27 @@ def quantize_morph(base: np.ndarray, targets: np.ndarray, weights: np.ndarray) -
     p = m * tau
     if p.max() <= 1.0:
         beta = np.sqrt(p)
-        tq = quantize_unit(local * (beta / tau)[:, None, None])
-        wq = quantize_unit(w * (tau / beta)[None, :])
+        factor = tau / beta
+        tq = quantize_unit(local / factor[:, None, None])
+        wq = quantize_unit(w * factor[None, :])
     else:
+        factor = tau
         tq = quantize_unit(local / tau[:, None, None])
         wq = (w * tau[None, :]).astype(np.float32)
-    return QuantizedMorph(centre, scale, quantize_unit((base - centre) / scale), tq, wq)
+    return QuantizedMorph(centre, scale, quantize_unit((base - centre) / scale), tq, wq, factor)
 
 
 def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndarray, targets: np.ndarray,
                     weights: np.ndarray, fps: float, target_names: list[str], normals: np.ndarray | None = None,
                     quantize: bool = False, name: str = "face", asset_extras: dict | None = None,
                     scene_extras: dict | None = None, mesh_extras: dict | None = None,
-                    animation_name: str = "expression", quantized: QuantizedMorph | None = None) -> Path:
+                    animation_name: str = "expression", quantized: QuantizedMorph | None = None,
+                    default_weights: np.ndarray | None = None) -> Path:
     """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``.
 
     ``quantize=True`` writes :func:`quantize_morph` of the inputs, or ``quantized`` when given (the
     caller's own quantization of exactly these inputs, e.g. one whose error it has measured).
+    ``default_weights`` (K,) are the mesh's rest weights (``mesh.weights``; default 0).
     """
     base = np.asarray(base, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float32)
@@ -147,6 +152,8 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
         tgt = [{"POSITION": out.accessor(qm.targets[j], SHORT, "VEC3", target=ARRAY_BUFFER, normalized=True,
                                          bounds=True, stride=8)} for j in range(k)]
         stored_weights = qm.weights
+        if default_weights is not None:
+            default_weights = np.asarray(default_weights, dtype=np.float64) * qm.weight_factor
         gltf["extensionsUsed"] = [QUANTIZATION_EXT]
         gltf["extensionsRequired"] = [QUANTIZATION_EXT]
     else:
@@ -171,7 +178,8 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
         "scene": 0,
         "scenes": [{"nodes": [0]} | ({"extras": scene_extras} if scene_extras else {})],
         "nodes": [node],
-        "meshes": [{"name": name, "weights": [0.0] * k,
+        "meshes": [{"name": name,
+                    "weights": [0.0] * k if default_weights is None else [float(x) for x in default_weights],
                     "primitives": [{"attributes": attrs, "indices": indices, "mode": 4, "targets": tgt}],
                     "extras": {"targetNames": list(target_names)} | (mesh_extras or {})}],
         "animations": [{"name": animation_name,
@@ -196,6 +204,11 @@ class MorphGlb:
     @property
     def target_names(self) -> list[str]:
         return list(self.gltf["meshes"][0].get("extras", {}).get("targetNames", []))
+
+    def rest(self) -> np.ndarray:
+        """The mesh at its rest weights (``mesh.weights``), metres."""
+        w = np.asarray(self.gltf["meshes"][0].get("weights", [0.0] * len(self.targets)), dtype=np.float64)
+        return self.base + np.einsum("k,knc->nc", w, self.targets)
 
     def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Vertices at keys ``start:stop`` (metres), ``base + weights @ targets``."""
