@@ -269,16 +269,16 @@ class CompactGlbWriter:
         if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
             v = np.zeros((1, 3 * n), np.float32)
         w_all = np.concatenate([c @ v.T for c in self._blocks()], 0)
-        rank, search_tol = 0, self.tolerance * (0.9 if self.quantize else 0.98)  # room for rounding
+        rank = 0
         for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()):  # bisect per block; the rank only grows
-            rank = _smallest_rank(c, w_all[i:i + len(c)], v, rank, search_tol)
+            rank = _smallest_rank(c, w_all[i:i + len(c)], v, rank, self.tolerance)
         rank = max(rank, 1)
         while True:  # check what the file will store, on every frame
             rep, offset, stored_t, stored_w = self._representation(v, w_all, rank)
             err = self._error(offset, stored_t, stored_w)
             if err <= self.tolerance or rank >= len(v):
                 break
-            rank = min(len(v), rank + max(1, rank // 32))
+            rank = min(len(v), rank + max(1, rank // 64))  # rounding and quantization: a few more
         self.rank, self.max_error_mm = rank, err * scale * 1e3
         normals = None if self.normals is None else vertex_normals(self.base * scale, self.faces)
         extras = {} if self.landmark_indices is None else {"landmark_indices": self.landmark_indices.tolist()}
