@@ -312,4 +312,4 @@ def estimate_compact_glb_bytes(num_vertices: int, num_faces: int, num_frames: in
     vertex = 8 if quantize else 12
     mesh = num_vertices * vertex + (num_vertices * 12 if normals else 0)
     mesh += num_faces * 3 * (2 if num_vertices <= 65535 else 4)
-    return int(mesh + k * num_vertices * vertex + (num_frames + 1) * (k + 1) * 4)
+    return int(mesh + k * num_vertices * vertex + (num_frames + 1) * k * (2 if quantize else 4) + (num_frames + 1) * 4)
