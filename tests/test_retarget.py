@@ -232,3 +232,22 @@ def test_undriven_targets_keep_node_or_mesh_default_weights(character, tmp_path)
     teeth = accessor_array(out, bin_out, sampler["output"]).reshape(7, 3)
     np.testing.assert_allclose(teeth[:, 2], 0.6)
     np.testing.assert_allclose(teeth[:-1, 0], w[:, ARKIT_INDEX["jawOpen"]], atol=1e-7)
+
+
+def test_api_retarget(character, tmp_path, tmp_path_factory):
+    """FaceMotion.retarget plays the generated sequence's ARKit weights, or says the models solve none."""
+    from _standins import cached_models
+    from facemotion_runtime.api import FaceMotion
+    from facemotion_runtime.errors import ModelError
+
+    fm = FaceMotion.load(cached_models(tmp_path_factory))
+    path, _ = character
+    labels = ["neutral", "high_smile", "neutral"]
+    seq = fm.generate(labels, seed=1, frames=6)
+    if getattr(seq, "blendshapes", None) is None:
+        with pytest.raises(ModelError, match="do not solve ARKit weights"):
+            fm.retarget(path, labels, tmp_path / "a.glb", seed=1, frames=6)
+        assert not (tmp_path / "a.glb").exists()
+    else:
+        report = fm.retarget(path, labels, tmp_path / "a.glb", seed=1, frames=6)
+        assert report.frames == seq.num_frames and report.path.is_file()
