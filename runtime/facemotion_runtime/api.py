@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import sphere
-from .errors import InputError
+from .errors import InputError, ModelError
 from .limits import check_fps, check_frames, check_memory, check_total
 from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
 from .models import ModelBundle
@@ -345,6 +345,22 @@ class FaceMotion:
         chunks = self._frames(target, neutral, [label] * len(target), fps, chunk)
         return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
 
+    def retarget(self, character: str | os.PathLike, labels: Seq[str], out: str | os.PathLike, *,
+                 seed: int | None = None, frames: int = 30, fps: float = 30.0, name: str = "facemotion"):
+        """Animate a character's ARKit morph targets through ``labels``; write ``out`` (.glb).
+
+        The ARKit weights are the generated sequence's ``blendshapes``; see
+        :func:`facemotion_runtime.retarget.retarget_glb` (returns its report).
+        """
+        from .retarget import retarget_glb
+
+        seq = self.generate(labels, seed=seed, frames=frames, fps=fps)
+        weights = getattr(seq, "blendshapes", None)
+        if weights is None:
+            raise ModelError("these models do not solve ARKit weights; use models with ARKit shapes, or call "
+                             "facemotion_runtime.retarget.retarget_glb with your own (T, 52) weights")
+        return retarget_glb(character, weights, seq.fps, out, name=name)
+
 
 def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
     """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
@@ -358,7 +374,6 @@ def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
     if first is None or t != total:
         raise InputError(f"internal error: {t} frames produced, {total} expected")
     return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units)
-
 
 def concat(chunks: list[Sequence]) -> Sequence:
     """Join consecutive chunks of one sequence."""
