@@ -77,9 +77,9 @@ def test_generate_glb_streams_with_or_without_preview(models, tmp_path, expected
              "--out", tmp_path / "a.glb", *extra)
     assert res.returncode == 0, res.stderr
     g = read_glb(tmp_path / "a.glb")
-    assert g.gltf["scenes"][0]["extras"]["num_frames"] == 4 and len(g.targets) == 4
-    np.testing.assert_allclose(g.frames() * 1000.0, expected.vertices, atol=1e-3)
-    np.testing.assert_allclose(g.base * 1000.0, read_mesh(models / "face.ply").vertices, atol=1e-3)
+    assert len(g.times) == 5 and len(g.targets) <= 4  # the compact basis: at most one target per frame
+    np.testing.assert_allclose(g.frames() * 1000.0, expected.vertices, atol=0.05)
+    np.testing.assert_allclose(g.rest() * 1000.0, read_mesh(models / "face.ply").vertices, atol=0.05)
     assert g.times[-1] == pytest.approx(4 / 30.0)  # the animation lasts frames / fps
     assert g.gltf["scenes"][0]["extras"]["labels"] == expected.labels
     if preview is not None:
@@ -293,7 +293,7 @@ def test_huge_sizes_are_refused_up_front(models, tmp_path):
              "--out", tmp_path / "o.npz")
     assert_user_error(res, "frames per transition must be at most 10,000")
     res = fm("generate", "--models", models, "--sequence", ",".join(["neutral", "mouth_open"] * 550),
-             "--frames", 31, "--out", tmp_path / "o.glb")
+             "--frames", 31, "--out", tmp_path / "o.glb", "--format", "glb-frames")
     assert_user_error(res, "over the 4 GiB limit of the GLB format")
     assert time.perf_counter() - t0 < 60 and list(tmp_path.iterdir()) == []
 

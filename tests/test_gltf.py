@@ -171,8 +171,13 @@ def test_neutral_base_and_sequence_save_dispatch(tmp_path):
     g = read_glb(write_glb(seq, tmp_path / "n.glb", base=neutral))
     np.testing.assert_allclose(g.base, neutral * 1e-3, atol=1e-7)
     np.testing.assert_allclose(g.frames(), seq.vertices * 1e-3, atol=1e-6, rtol=0)
-    assert seq.save(tmp_path / "via_save.glb") == tmp_path / "via_save.glb"
+    assert seq.save(tmp_path / "via_save.glb", format="glb-frames") == tmp_path / "via_save.glb"
     assert read_glb(tmp_path / "via_save.glb").targets.shape == (6, seq.num_vertices, 3)
+    # the default .glb is the compact basis: fewer targets, every vertex within 0.05 mm
+    compact = read_glb(seq.save(tmp_path / "compact.glb"))
+    assert len(compact.targets) < 6
+    err = np.linalg.norm(compact.frames() * 1e3 - seq.vertices, axis=-1)
+    assert err.max() <= 0.05
 
 
 def test_failed_write_leaves_nothing(tmp_path):
@@ -262,6 +267,14 @@ def test_disk_errors_become_one_line_output_errors(tmp_path, monkeypatch):
     monkeypatch.setattr(gltf.GlbWriter, "_spool_write", full)
     seq = _sequence(frames=5)
     with pytest.raises(OutputError, match=r"No space left on device; free some disk space") as err:
-        seq.save(tmp_path / "new" / "deeper" / "face.glb")
+        seq.save(tmp_path / "new" / "deeper" / "face.glb", format="glb-frames")
     assert "\n" not in str(err.value)
     assert list(tmp_path.iterdir()) == []  # nor the parent folders it created
+    # the compact .glb (the default) spools its frames too
+    import facemotion_runtime.glb_io as glb_io
+
+    monkeypatch.setattr(glb_io.AtomicSpool, "write", lambda self, a: full(self, a))
+    with pytest.raises(OutputError, match=r"No space left on device") as err:
+        seq.save(tmp_path / "new" / "deeper" / "face.glb")
+    assert "\n" not in str(err.value)
+    assert list(tmp_path.iterdir()) == []

@@ -36,7 +36,7 @@ def _seq(frames: int = 5, shift: float = 0.0) -> Sequence:
 # ------------------------------------------------------------------------------------- the registry
 def test_one_error_for_unknown_formats(fm, tmp_path):
     expected = str(writers.unknown_format("mp4"))
-    assert expected.startswith("unknown output format 'mp4'; use .npz, .glb, .gif, .png, or a folder with format obj/ply")
+    assert expected.startswith("unknown output format 'mp4'; use .npz, .glb, .json, .csv, .gif, .png, or a folder with format obj/ply")
     calls = [lambda: _seq().save(tmp_path / "x.mp4"), lambda: fm.generate_to(tmp_path / "x.mp4", ["neutral", "eyebrow"]),
              lambda: fm.transfer_to(tmp_path / "x.mp4", np.zeros((3, 68, 3))),
              lambda: writers.open_writer(tmp_path / "x.mp4", info=writers.SequenceInfo.of(_seq()))]
@@ -124,7 +124,7 @@ def test_generate_to_feeds_several_outputs_at_once(fm, tmp_path):
     from facemotion_runtime.gltf_read import read_glb
     from PIL import Image
 
-    np.testing.assert_allclose(read_glb(tmp_path / "b.glb").frames() * 1e3, seq.vertices, atol=1e-3)
+    np.testing.assert_allclose(read_glb(tmp_path / "b.glb").frames() * 1e3, seq.vertices, atol=0.05)
     assert Image.open(tmp_path / "p.gif").n_frames == 4  # 8 frames at 30 fps: every 2nd, at 15 fps
 
 
@@ -273,7 +273,7 @@ def test_sizes_are_bounded_before_any_work(fm, tmp_path, monkeypatch):
     monkeypatch.undo()
     monkeypatch.setattr(fm, "motions", lambda *a: runs.append(1) or real_motions(*a))
     with pytest.raises(OutputError, match="over the 4 GiB limit of the GLB format"):
-        fm.generate_to(tmp_path / "long.glb", ["neutral", "eyebrow"] * 550, frames=31)
+        fm.generate_to(tmp_path / "long.glb", ["neutral", "eyebrow"] * 550, frames=31, format="glb-frames")
     assert runs == [] and list(tmp_path.iterdir()) == []
 
 

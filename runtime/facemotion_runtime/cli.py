@@ -38,7 +38,10 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output .glb, .npz, or a folder of frames")
-    p.add_argument("--format", choices=["obj", "ply"], default=None, help="frame format for a folder output")
+    p.add_argument("--format", default=None,
+                   help="output format when the suffix does not say it: obj|ply (a frame folder), glb-frames "
+                        "(one morph target per frame), arkit-glb (the 52 ARKit shapes + weights); the suffix "
+                        "picks .glb (compact), .npz, .json/.csv (ARKit weights)")
     p.add_argument("--mesh", type=Path, default=None, help="neutral mesh (.obj/.ply) in the model topology")
     p.add_argument("--units", choices=["mm", "cm", "m"], default="mm", help="units of --mesh (default mm)")
     p.add_argument("--fps", type=float, default=30.0)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import _parent_ready, atomic_path
+from ._atomic import absolute, atomic_path, prepare_parent
 from .errors import InputError, OutputError
 from .gltf import (
     _ARRAY_BUFFER,
@@ -185,8 +185,9 @@ class AtomicSpool:
     """A temporary binary file next to ``path`` (same folder, hidden name), removed by :meth:`close`."""
 
     def __init__(self, path: str | os.PathLike, suffix: str = ".spool") -> None:
-        target = Path(path)
-        parent = _parent_ready(target)
+        target = absolute(path)
+        prepare_parent(target)
+        parent = target.parent
         fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=parent)
         self.path = Path(name)
         self.file = os.fdopen(fd, "w+b")

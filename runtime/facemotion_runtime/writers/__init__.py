@@ -16,15 +16,13 @@ package, the path suffixes it writes, whether a path's suffix alone selects it (
 folder). Several formats may write one suffix (e.g. a second ``.glb`` layout): one of them is inferred
 from the suffix, the others are asked for by ``format=``. Built in:
 
-=======  ==========================  =====================================================
-name     path                        writer
-=======  ==========================  =====================================================
-npz      ``x.npz``                   :class:`~.npz.NpzWriter`: the ``Sequence.save`` layout, streamed
-glb      ``x.glb``                   :class:`~.glb.GlbChunkWriter`: binary glTF, morph-target animation
-obj/ply  a folder (no suffix)        :class:`~.frames.FrameFolderWriter`: ``frame_00000.obj`` ...
-gif      ``x.gif``                   :class:`~.previews.GifWriter`: rendered preview (``[viz]`` extra)
-png      ``x.png``                   :class:`~.previews.SheetWriter`: contact sheet (``[viz]`` extra)
-=======  ==========================  =====================================================
+- ``npz`` (``x.npz``): :class:`~.npz.NpzWriter`, the ``Sequence.save`` layout, streamed;
+- ``glb`` (``x.glb``): :class:`~.arkit.CompactGlbChunkWriter`, binary glTF with a morph-target basis
+  (largest per-vertex error <= 0.05 mm) plus a weights animation; ``glb-frames``: one target per frame;
+- ``arkit-glb`` (``x.glb``): :class:`~.arkit.ArkitGlbChunkWriter`, the face's 52 ARKit shapes + weights;
+- ``json`` / ``csv``: ARKit weights as JSON or a Live Link Face take (:mod:`~.arkit`);
+- ``obj`` / ``ply`` (a folder, no suffix): :class:`~.frames.FrameFolderWriter`, ``frame_00000.obj`` ...;
+- ``gif`` / ``png``: :class:`~.previews.GifWriter` / :class:`~.previews.SheetWriter`, previews (``[viz]``).
 
 ``.gltf`` (JSON glTF) is refused with a pointer to ``.glb``: the binary form is one self-contained
 file, which is what we write. Output targets are checked before any work (:func:`check_target`); see
@@ -84,7 +82,14 @@ def register_format(name: str, writer: type[ChunkWriter] | str, *, suffixes: Ite
 
 
 register_format("npz", ".npz:NpzWriter", suffixes=[".npz"], summary="one .npz (Sequence.load reads it)")
-register_format("glb", ".glb:GlbChunkWriter", suffixes=[".glb"], summary="binary glTF")
+register_format("glb", ".arkit:CompactGlbChunkWriter", suffixes=[".glb"],
+                summary="binary glTF: a morph-target basis (<= 0.05 mm) and a weights animation")
+register_format("glb-frames", ".glb:GlbChunkWriter", suffixes=[".glb"], infer=False,
+                summary="binary glTF, one morph target per frame")
+register_format("arkit-glb", ".arkit:ArkitGlbChunkWriter", suffixes=[".glb"], infer=False,
+                summary="binary glTF: the face's 52 ARKit shapes driven by the solved weights")
+register_format("json", ".arkit:ArkitJsonChunkWriter", suffixes=[".json"], summary="ARKit weights (JSON)")
+register_format("csv", ".arkit:ArkitCsvChunkWriter", suffixes=[".csv"], summary="ARKit weights (Live Link Face CSV)")
 register_format("obj", ".frames:ObjFolderWriter", folder=True, summary="a folder of OBJ frames")
 register_format("ply", ".frames:PlyFolderWriter", folder=True, summary="a folder of PLY frames")
 register_format("gif", ".previews:GifWriter", suffixes=[".gif"], summary="an animated GIF preview")

@@ -41,6 +41,9 @@ class SequenceInfo:
     units: str = "mm"
     frames: int | None = None
     base: np.ndarray | None = None
+    #: the face's ARKit shapes (52, N, 3) in ``units``, in :data:`~facemotion_runtime.arkit_names.ARKIT_NAMES`
+    #: order, where the models have them (the ``arkit-glb`` format needs them)
+    arkit_shapes: np.ndarray | None = None
 
     @classmethod
     def of(cls, sequence, *, base: np.ndarray | None = None) -> SequenceInfo:
