@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sphere
+from . import compose
 from ._atomic import _parent_ready
 from .errors import InputError, OutputError
 from .mesh_io import Mesh, check_topology, read_mesh
@@ -34,7 +34,6 @@ from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
-from .srvf import from_unit, resample_srvf, to_unit
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
@@ -115,54 +114,33 @@ class FaceMotion:
             labels = [s.strip() for s in labels.split(",") if s.strip()]
         if len(labels) < 2:
             raise InputError(f"give at least two labels (one transition), got {list(labels)}")
-        gc = self.bundle.generator_contract
-        return np.asarray([gc.label_index(lab) for lab in labels], dtype=np.int64)
-
-    def _z(self, count: int, seed: int | None) -> np.ndarray:
-        dim = self.bundle.generator_contract.latent_dim
-        return np.random.default_rng(seed).standard_normal((count, dim)).astype(np.float32)
+        return compose.label_ids(labels, self.labels)
 
     # ---------------------------------------------------------------------------------------- stages
+    @property
+    def generator(self) -> compose.GeneratorFn:
+        """The generator callable ``(z, start, end) -> (unit srvf, amplitude)`` of :mod:`~.compose`."""
+        return compose.onnx_callable(self.bundle.generator)
+
+    def _compose_args(self) -> dict:
+        gc = self.bundle.generator_contract
+        return {"labels": gc.labels, "prototypes": gc.prototypes, "latent_dim": gc.latent_dim}
+
     def motions(self, start: np.ndarray, end: np.ndarray, z: np.ndarray) -> Motion:
         """Generator outputs for label-id pairs: unit SRVFs (B, 29, 68, 3) float64 and amplitudes (B,)."""
-        z = finite(z, "z")
-        srvf, amp = self.bundle.generator.run(None, {
-            "z": z.astype(np.float32), "start": np.asarray(start, np.int64), "end": np.asarray(end, np.int64)})
-        return Motion(sphere.normalise_point(srvf), np.maximum(amp.astype(np.float64), 0.0))
-
-    def _start_landmarks(self, label_id: int, neutral_lm: np.ndarray) -> np.ndarray:
-        """The neutral landmarks, or for another label its prototype apex on this face."""
-        gc = self.bundle.generator_contract
-        if gc.labels[label_id] == "neutral":
-            return np.array(neutral_lm, dtype=np.float64)
-        return neutral_lm + gc.prototypes[label_id] * normalise(neutral_lm).scale
-
-    def _play(self, motion: Motion, frames: int, start: np.ndarray, neutral_lm: np.ndarray) -> np.ndarray:
-        """One motion re-sampled to ``frames`` frames and played from ``start``: (frames, 68, 3) mm."""
-        if frames < 2:
-            raise InputError(f"frames per transition must be >= 2, got {frames}")
-        q = from_unit(motion.unit, motion.amplitude)
-        q = resample_srvf(q, frames - 1) if frames - 1 != q.shape[-3] else q
-        return landmark_track(to_unit(q), start, reference=neutral_lm)
+        return compose.motions(self.generator, start, end, finite(z, "z"))
 
     def landmark_track(self, labels: Seq[str], *, seed: int | None = None, frames: int = 30,
                        neutral_landmarks: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
-        """The landmark track (k*(frames-1)+1, 68, 3) mm of a label sequence, and a label per frame."""
+        """The landmark track (k*(frames-1)+1, 68, 3) mm of a label sequence, and a label per frame.
+
+        The composition is :func:`~.compose.compose` (shared with the GAN evaluation).
+        """
         ids = self._label_ids(labels)
-        names = [self.labels[i] for i in ids]
         lm = self.face.vertices[self.landmark_indices] if neutral_landmarks is None else neutral_landmarks
-        motions = self.motions(ids[:-1], ids[1:], self._z(len(ids) - 1, seed))
-        start = self._start_landmarks(int(ids[0]), lm)
-        parts, frame_labels = [start[None]], [names[0]]
-        for i in range(len(ids) - 1):
-            track = self._play(Motion(motions.unit[i], motions.amplitude[i]), frames, start, lm)
-            if self.anchor_neutral and names[i + 1] == "neutral":
-                track = track + np.linspace(0.0, 1.0, frames)[:, None, None] * (lm - track[-1])
-            parts.append(track[1:])
-            half = (frames - 1) / 2
-            frame_labels += [names[i] if t < half else names[i + 1] for t in range(1, frames)]
-            start = track[-1]
-        return np.concatenate(parts), frame_labels
+        track = compose.compose(self.generator, lm, ids, seed, frames=frames, anchor_neutral=self.anchor_neutral,
+                                **self._compose_args())
+        return track, compose.frame_labels([self.labels[i] for i in ids], frames)
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int = DECODE_CHUNK) -> np.ndarray:
         """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
@@ -235,27 +213,29 @@ class FaceMotion:
         """``steps`` sequences along the sphere geodesic from transition ``a`` to transition ``b``.
 
         Both transitions use the same latent ``z``; unit SRVFs follow :func:`~.sphere.geodesic`, the
-        amplitude and the start landmarks are interpolated linearly.
+        amplitude and the start landmarks are interpolated linearly (:func:`~.compose.interpolate`).
         """
-        if steps < 2:
-            raise InputError(f"steps must be >= 2, got {steps}")
-        ia, ib = self._label_ids(list(a)), self._label_ids(list(b))
-        if len(ia) != 2 or len(ib) != 2:
-            raise InputError("interpolate takes two (start, end) label pairs")
         neutral = self.neutral(mesh, units)
-        lm = neutral.vertices[self.landmark_indices]
-        z = np.repeat(self._z(1, seed), 2, axis=0)
-        m = self.motions(np.asarray([ia[0], ib[0]]), np.asarray([ia[1], ib[1]]), z)
-        taus = np.linspace(0.0, 1.0, steps)
-        units_path = sphere.geodesic(m.unit[0], m.unit[1], taus)
-        s0, s1 = self._start_landmarks(int(ia[0]), lm), self._start_landmarks(int(ib[0]), lm)
-        out = []
-        for tau, unit in zip(taus, units_path):
-            amp = (1 - tau) * m.amplitude[0] + tau * m.amplitude[1]
-            track = self._play(Motion(sphere.normalise_point(unit), amp), frames, (1 - tau) * s0 + tau * s1, lm)
-            name = f"{a[1]}:{1 - tau:.2f}+{b[1]}:{tau:.2f}"
-            out.append(concat(list(self._frames(track, neutral, [name] * len(track), fps, DEFAULT_CHUNK))))
-        return out
+        tracks = compose.interpolate(self.generator, neutral.vertices[self.landmark_indices], a, b, seed,
+                                     steps=steps, frames=frames, **self._compose_args())
+        names = [f"{a[1]}:{1 - tau:.2f}+{b[1]}:{tau:.2f}" for tau in np.linspace(0.0, 1.0, steps)]
+        return [self._sequence(t, neutral, name, fps) for t, name in zip(tracks, names)]
+
+    def interpolate_seeds(self, pair: tuple[str, str], seed_a: int, seed_b: int, *, steps: int = 5,
+                          mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", frames: int = 30,
+                          fps: float = 30.0) -> list[Sequence]:
+        """``steps`` sequences of one transition ``pair``, along the geodesic from seed ``seed_a`` to ``seed_b``.
+
+        See :func:`~.compose.interpolate_seeds`; the start landmarks are the pair's start.
+        """
+        neutral = self.neutral(mesh, units)
+        tracks = compose.interpolate_seeds(self.generator, neutral.vertices[self.landmark_indices], pair[0], pair[1],
+                                           seed_a, seed_b, steps=steps, frames=frames, **self._compose_args())
+        names = [f"{pair[1]}:seed{seed_a}:{1 - tau:.2f}+seed{seed_b}:{tau:.2f}" for tau in np.linspace(0.0, 1.0, steps)]
+        return [self._sequence(t, neutral, name, fps) for t, name in zip(tracks, names)]
+
+    def _sequence(self, track: np.ndarray, neutral: Mesh, label: str, fps: float) -> Sequence:
+        return concat(list(self._frames(track, neutral, [label] * len(track), fps, DEFAULT_CHUNK)))
 
     def transfer_track(self, source_track: np.ndarray, target_landmarks: np.ndarray, *,
                        source_neutral: np.ndarray | None = None, source_units: str = "mm",

@@ -1,0 +1,191 @@
+"""Composition of generated transitions into landmark tracks: the generation pipeline up to the decoder.
+
+Everything here runs on a *generator callable* ``gen(z, start, end) -> (srvf, amplitude)``:
+``z`` (B, latent) float32, ``start``/``end`` (B,) int64 label ids, ``srvf`` (B, 29, 68, 3) unit SRVFs and
+``amplitude`` (B,) curve lengths. :func:`onnx_callable` wraps an onnxruntime session (what
+:class:`~facemotion_runtime.FaceMotion` uses); a torch module wrapped to the same contract
+(``training.gan.generate.torch_callable``) goes through exactly the same code, so what the GAN
+evaluation scores is what ships.
+
+Conventions (for labels ``[l0, ..., lk]``, k transitions, on a face with neutral landmarks ``N``, mm):
+
+* Noise: ``np.random.default_rng(seed).standard_normal((count, k, latent))`` float32, one row per
+  transition (``count=None``: ``(k, latent)``, the same numbers as ``count=1``), :func:`noise`.
+* Generator outputs are projected onto the unit sphere and amplitudes clipped at 0 (:func:`motions`).
+* The first transition starts at ``N`` for "neutral", else at ``N + prototypes[l0] * scale(N)``
+  (:func:`start_landmarks`; prototypes are normalised apex displacements, ``scale`` the Frobenius norm
+  of the centred ``N``); transition i starts at the last frame of transition i-1.
+* A transition is re-sampled in SRVF time to ``frames`` frames and integrated from its start with
+  reference ``N`` (:func:`play`); a transition that ends in "neutral" ends exactly on ``N`` (the
+  generated end's offset is spread linearly over the transition, ``anchor_neutral``), so drift cannot
+  build up across a sequence. Consecutive transitions share their boundary frame: ``k*(frames-1)+1`` frames.
+* Interpolation: :func:`interpolate` blends two label pairs (same noise), :func:`interpolate_seeds` two
+  seeds of one pair; unit SRVFs follow :func:`~.sphere.geodesic`, amplitudes and starts linearly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
+
+import numpy as np
+
+from . import sphere
+from .errors import InputError, LabelError
+from .motion import Motion, landmark_track
+from .normalise import normalise
+from .srvf import from_unit, resample_srvf, to_unit
+
+GeneratorFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+LATENT_DIM = 128
+FRAMES = 30  # frames of a generated transition (the SRVF has FRAMES - 1 samples)
+NEUTRAL = "neutral"
+
+
+def onnx_callable(session) -> GeneratorFn:
+    """A generator callable over anything with onnxruntime's ``run(None, feeds)`` (a session, an OnnxModel)."""
+
+    def call(z: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        srvf, amp = session.run(None, {"z": np.asarray(z, np.float32), "start": np.asarray(start, np.int64),
+                                       "end": np.asarray(end, np.int64)})
+        return srvf, amp
+
+    return call
+
+
+def label_ids(sequence: Seq[str | int], labels: Seq[str]) -> np.ndarray:
+    """Label ids (int64) of names or checked indices in ``labels``."""
+    out = []
+    for lab in sequence:
+        if isinstance(lab, (int, np.integer)):
+            if not 0 <= int(lab) < len(labels):
+                raise LabelError(f"label index {lab} is outside 0..{len(labels) - 1}")
+            out.append(int(lab))
+        elif lab in labels:
+            out.append(list(labels).index(lab))
+        else:
+            raise LabelError(f"unknown label '{lab}'; valid labels: {', '.join(labels)}")
+    return np.asarray(out, dtype=np.int64)
+
+
+def noise(seed: int | None, *shape: int, latent_dim: int = LATENT_DIM) -> np.ndarray:
+    """The noise of one seed, ``shape + (latent_dim,)`` float32."""
+    return np.random.default_rng(seed).standard_normal((*shape, latent_dim)).astype(np.float32)
+
+
+def start_landmarks(neutral: np.ndarray, label: int, labels: Seq[str], prototypes: np.ndarray) -> np.ndarray:
+    """The start configuration (68, 3) of label id ``label``: the neutral, or its prototype apex on this face."""
+    if labels[label] == NEUTRAL:
+        return np.array(neutral, dtype=np.float64)
+    neutral = np.asarray(neutral, dtype=np.float64)
+    return neutral + np.asarray(prototypes, np.float64)[label] * normalise(neutral).scale
+
+
+def motions(gen: GeneratorFn, start: np.ndarray, end: np.ndarray, z: np.ndarray) -> Motion:
+    """Generator outputs for label-id pairs: unit SRVFs (B, 29, 68, 3) float64 and amplitudes (B,) >= 0."""
+    srvf, amp = gen(np.asarray(z, np.float32), np.asarray(start, np.int64), np.asarray(end, np.int64))
+    return Motion(sphere.normalise_point(srvf), np.maximum(np.asarray(amp).astype(np.float64), 0.0))
+
+
+def play(motion: Motion, frames: int, start: np.ndarray, neutral: np.ndarray) -> np.ndarray:
+    """Motions ``(..., 29, 68, 3)`` re-sampled to ``frames`` frames, played from ``start``: ``(..., frames, 68, 3)`` mm."""
+    if frames < 2:
+        raise InputError(f"frames per transition must be >= 2, got {frames}")
+    q = from_unit(motion.unit, motion.amplitude)
+    q = resample_srvf(q, frames - 1) if frames - 1 != q.shape[-3] else q
+    return landmark_track(to_unit(q), start, reference=neutral)
+
+
+def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], seed: int | None,
+            labels: Seq[str], prototypes: np.ndarray, *, count: int | None = None, frames: int = FRAMES,
+            start: np.ndarray | None = None, z: np.ndarray | None = None, anchor_neutral: bool = True,
+            latent_dim: int = LATENT_DIM) -> np.ndarray:
+    """The landmark track over the labels ``sequence`` (>= 2): ``(k*(frames-1)+1, 68, 3)`` mm for k transitions.
+
+    ``neutral``: the face's neutral landmarks (68, 3). ``count`` samples at once (noise ``(count, k, latent)``
+    from ``seed``, one generator call): ``(count, k*(frames-1)+1, 68, 3)``. ``start`` (68, 3) or
+    ``(count, 68, 3)`` overrides the first start configuration; ``z`` ``(k, latent)`` / ``(count, k, latent)``
+    overrides the noise.
+    """
+    ids = label_ids(sequence, labels)
+    if len(ids) < 2:
+        raise InputError(f"give at least two labels (one transition), got {list(sequence)}")
+    if frames < 2:
+        raise InputError(f"frames per transition must be >= 2, got {frames}")
+    n, k = 1 if count is None else int(count), len(ids) - 1
+    z = noise(seed, n, k, latent_dim=latent_dim) if z is None else np.asarray(z, np.float32).reshape(n, k, -1)
+    m = motions(gen, np.tile(ids[:-1], n), np.tile(ids[1:], n), z.reshape(n * k, -1))
+    unit, amp = m.unit.reshape(n, k, *m.unit.shape[1:]), m.amplitude.reshape(n, k)
+    neutral = np.asarray(neutral, dtype=np.float64)
+    cur = start_landmarks(neutral, int(ids[0]), labels, prototypes) if start is None else np.asarray(start, np.float64)
+    cur = np.broadcast_to(cur, (n, *neutral.shape[-2:]))
+    parts = [cur[:, None]]
+    ramp = np.linspace(0.0, 1.0, frames)[:, None, None]
+    for i in range(k):
+        track = play(Motion(unit[:, i], amp[:, i]), frames, cur, neutral)
+        if anchor_neutral and labels[ids[i + 1]] == NEUTRAL:
+            track = track + ramp * (neutral - track[:, -1])[:, None]
+        parts.append(track[:, 1:])
+        cur = track[:, -1]
+    out = np.concatenate(parts, axis=1)
+    return out[0] if count is None else out
+
+
+def transition(gen: GeneratorFn, neutral: np.ndarray, start: str | int, end: str | int, seed: int | None,
+               labels: Seq[str], prototypes: np.ndarray, **kwargs) -> np.ndarray:
+    """One transition ``start -> end``: :func:`compose` over two labels (same keywords)."""
+    return compose(gen, neutral, [start, end], seed, labels, prototypes, **kwargs)
+
+
+def frame_labels(names: Seq[str], frames: int = FRAMES) -> list[str]:
+    """A label per frame of a composed track: a transition's first half is its start label, the rest its end."""
+    half = (frames - 1) / 2
+    out = [names[0]]
+    for a, b in zip(names[:-1], names[1:]):
+        out += [a if t < half else b for t in range(1, frames)]
+    return out
+
+
+def _blend(m: Motion, starts: np.ndarray, taus: np.ndarray, frames: int, neutral: np.ndarray) -> np.ndarray:
+    """Tracks (steps, frames, 68, 3) along the geodesic from motion ``m[0]`` to ``m[1]``."""
+    unit = sphere.normalise_point(sphere.geodesic(m.unit[0], m.unit[1], taus))
+    amp = (1 - taus) * m.amplitude[0] + taus * m.amplitude[1]
+    return play(Motion(unit, amp), frames, starts, neutral)
+
+
+def _taus(steps: int) -> np.ndarray:
+    if steps < 2:
+        raise InputError(f"steps must be >= 2, got {steps}")
+    return np.linspace(0.0, 1.0, steps)
+
+
+def interpolate(gen: GeneratorFn, neutral: np.ndarray, a: tuple[str | int, str | int], b: tuple[str | int, str | int],
+                seed: int | None, labels: Seq[str], prototypes: np.ndarray, *, steps: int = 5, frames: int = FRAMES,
+                latent_dim: int = LATENT_DIM) -> np.ndarray:
+    """Tracks ``(steps, frames, 68, 3)`` mm from transition ``a`` to transition ``b`` (label pairs), same noise.
+
+    Start landmarks are blended linearly between the two pairs' starts.
+    """
+    taus = _taus(steps)
+    ia, ib = label_ids(list(a), labels), label_ids(list(b), labels)
+    if len(ia) != 2 or len(ib) != 2:
+        raise InputError("interpolate takes two (start, end) label pairs")
+    neutral = np.asarray(neutral, dtype=np.float64)
+    z = np.repeat(noise(seed, 1, latent_dim=latent_dim), 2, axis=0)
+    m = motions(gen, np.asarray([ia[0], ib[0]]), np.asarray([ia[1], ib[1]]), z)
+    s0, s1 = (start_landmarks(neutral, int(i), labels, prototypes) for i in (ia[0], ib[0]))
+    starts = (1 - taus)[:, None, None] * s0 + taus[:, None, None] * s1
+    return _blend(m, starts, taus, frames, neutral)
+
+
+def interpolate_seeds(gen: GeneratorFn, neutral: np.ndarray, start: str | int, end: str | int, seed_a: int | None,
+                      seed_b: int | None, labels: Seq[str], prototypes: np.ndarray, *, steps: int = 5,
+                      frames: int = FRAMES, latent_dim: int = LATENT_DIM) -> np.ndarray:
+    """Tracks ``(steps, frames, 68, 3)`` mm of one pair, from the motion of ``seed_a`` to that of ``seed_b``."""
+    taus = _taus(steps)
+    ids = label_ids([start, end], labels)
+    neutral = np.asarray(neutral, dtype=np.float64)
+    z = np.concatenate([noise(seed_a, 1, latent_dim=latent_dim), noise(seed_b, 1, latent_dim=latent_dim)])
+    m = motions(gen, np.full(2, ids[0]), np.full(2, ids[1]), z)
+    s0 = start_landmarks(neutral, int(ids[0]), labels, prototypes)
+    return _blend(m, np.broadcast_to(s0, (steps, *s0.shape)), taus, frames, neutral)
