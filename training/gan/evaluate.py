@@ -3,7 +3,11 @@
 ``python -m training.gan.evaluate [--quick] [--rigs ours,ict] [--runs DIR] [--iters N]``
 
 Per rig: the CoMA-like data (:mod:`training.gan.evaldata`, 3 held-out subjects), a generator trained on
-the other subjects (``DIR/<rig>/final.pt``; trained here with ``--iters`` if missing), then
+the other subjects only (``DIR/<rig>/final.pt``; trained here with ``--iters`` if missing) and its ONNX
+export (``DIR/<rig>/generator.onnx``, :func:`export.export_generator.export_generator_checkpoint`). Both
+are scored through the runtime's composition (:mod:`facemotion_runtime.compose`, what
+``FaceMotion.generate`` runs): the ONNX file on onnxruntime (the path a user gets) and the checkpoint
+wrapped by :func:`training.gan.generate.torch_callable` (the same numpy path). Metrics:
 
 * Specificity: 39 pairs (each start label with 3 end labels, fixed seed), 64 samples each, played on the
   reference face (normalised mean training neutral); per-frame distance to the nearest held-out transition
@@ -31,10 +35,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from facemotion_runtime.compose import GeneratorFn, compose, onnx_callable, transition
+
+from export.export_generator import export_generator_checkpoint
 
 from . import metrics
 from .evaldata import EvalData, displacements, rig_data, synthetic_data
-from .generate import compose, torch_callable, transition
+from .generate import torch_callable
+from .report import PATH_NAMES, render
 from .train import TrainConfig, load_checkpoint, load_generator, train
 
 REPO = Path(__file__).resolve().parents[2]
@@ -52,11 +60,33 @@ def eval_pairs(num_labels: int, ends: int = 3, seed: int = 0) -> list[tuple[int,
             for b in rng.choice([x for x in range(num_labels) if x != a], size=min(ends, num_labels - 1), replace=False)]
 
 
-def evaluate_rig(data: EvalData, checkpoint: Path, samples: int = SAMPLES, seed: int = 0) -> dict:
-    """All metrics of one rig; returns the result record (with per-frame curves)."""
+def pair_tracks(gen: GeneratorFn, neutral: np.ndarray, labels: list[str], prototypes: np.ndarray, a: int, b: int,
+                seed: int, samples: int) -> np.ndarray:
+    """The ``samples`` generated tracks (samples, 30, 68, 3) of pair ``a -> b`` that the metrics score.
+
+    The runtime's composition (:func:`facemotion_runtime.compose.transition`), played on ``neutral`` from
+    ``a``'s start: row 0 is ``FaceMotion.landmark_track([a, b], seed=seed)`` on that face.
+    """
+    return transition(gen, neutral, a, b, seed, labels, prototypes, count=samples)
+
+
+def composed_tracks(gen: GeneratorFn, neutral: np.ndarray, labels: list[str], prototypes: np.ndarray,
+                    sequence: tuple[int, ...], seed: int, samples: int, start: np.ndarray | None = None) -> np.ndarray:
+    """The ``samples`` generated tracks (samples, 1 + 29 k, 68, 3) of a label sequence (runtime composition)."""
+    return compose(gen, neutral, list(sequence), seed, labels, prototypes, count=samples, start=start)
+
+
+def generators(checkpoint: Path, onnx_path: Path) -> dict[str, GeneratorFn]:
+    """The two generator paths scored: the exported ONNX through onnxruntime, and the torch checkpoint."""
+    from facemotion_runtime.session import OnnxModel
+
+    return {"onnx_runtime": onnx_callable(OnnxModel(onnx_path, threads=1)),
+            "torch_checkpoint": torch_callable(load_generator(load_checkpoint(checkpoint)))}
+
+
+def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SAMPLES, seed: int = 0) -> dict:
+    """All metrics of one rig for each generator path; returns the result record (with per-frame curves)."""
     t0 = time.perf_counter()
-    ck = load_checkpoint(checkpoint)
-    gen = torch_callable(load_generator(ck))
     labels, protos, scale = data.train.labels, data.train.prototypes, data.train.neutral_scale_mm
     L = len(labels)
     ref = data.reference
@@ -68,52 +98,64 @@ def evaluate_rig(data: EvalData, checkpoint: Path, samples: int = SAMPLES, seed:
                                 trees=20 if samples < SAMPLES else 200)
     real_acc = float(np.mean(rf.predict(metrics.track_features(test_disp))
                              == metrics.pair_classes(data.test.start, data.test.end, L)))
-    spec_curves, real_curves, accs, div, div_real, skipped = [], [], [], [], [], 0
-    for i, (a, b) in enumerate(eval_pairs(L, seed=seed)):
-        gen_disp = transition(gen, ref, a, b, seed * 100000 + i, labels, protos, count=samples) - ref
-        pred = rf.predict(metrics.track_features(gen_disp))
-        accs.append(float(np.mean(pred == a * L + b)))
-        div.append(metrics.mean_pairwise(gen_disp) * scale)
+    pairs = eval_pairs(L, seed=seed)
+    real_curves, div_real, skipped = [], [], 0
+    for a, b in pairs:
         pool = all_disp[(all_start == a) & (all_end == b)]
         div_real.append(metrics.mean_pairwise(pool) * scale)
         held = test_disp[(data.test.start == a) & (data.test.end == b)]
-        if len(held) == 0:
-            skipped += 1
-            continue
-        spec_curves.append(metrics.nearest_curves(gen_disp, held).mean(axis=0) * scale)
         pair_train = train_disp[(data.train.start == a) & (data.train.end == b)]
         others = np.concatenate([pair_train, held])
-        if len(others) > 1:
+        skipped += len(held) == 0
+        if len(held) and len(others) > 1:
             d = metrics.frame_distances(held, others)
             tot, r = d.mean(-1), np.arange(len(held))
             tot[r, len(pair_train) + r] = np.inf  # not its own neighbour
             real_curves.append(d[r, np.argmin(tot, 1)].mean(axis=0) * scale)
-    comp = []
-    for j, c in enumerate(data.composed):
-        tracks = compose(gen, c.neutral, list(c.labels), seed * 100000 + 5000 + j, labels, protos, count=samples,
-                         start_config=c.track[0])
-        comp.append(np.linalg.norm(tracks - c.track, axis=-1).mean(axis=(0, 2)) * scale)
-    comp = np.mean(comp, axis=0)
-    k = (len(comp) - 1) // 29
-    by_transition = [float(comp[1 + 29 * t: 1 + 29 * (t + 1)].mean()) for t in range(k)]
-    spec, real = np.mean(spec_curves, axis=0), np.mean(real_curves, axis=0) if real_curves else None
+    real = np.mean(real_curves, axis=0) if real_curves else None
+    paths = {}
+    for name, gen in gens.items():
+        t1 = time.perf_counter()
+        spec_curves, accs, div = [], [], []
+        for i, (a, b) in enumerate(pairs):
+            gen_disp = pair_tracks(gen, ref, labels, protos, a, b, seed * 100000 + i, samples) - ref
+            accs.append(float(np.mean(rf.predict(metrics.track_features(gen_disp)) == a * L + b)))
+            div.append(metrics.mean_pairwise(gen_disp) * scale)
+            held = test_disp[(data.test.start == a) & (data.test.end == b)]
+            if len(held):
+                spec_curves.append(metrics.nearest_curves(gen_disp, held).mean(axis=0) * scale)
+        comp = np.mean([np.linalg.norm(composed_tracks(gen, c.neutral, labels, protos, c.labels,
+                                                       seed * 100000 + 5000 + j, samples, start=c.track[0])
+                                       - c.track, axis=-1).mean(axis=(0, 2)) * scale
+                        for j, c in enumerate(data.composed)], axis=0)
+        k = (len(comp) - 1) // 29
+        spec = np.mean(spec_curves, axis=0)
+        paths[name] = {
+            "classification_mean": float(np.mean(accs)), "specificity_mean_mm": float(spec.mean()),
+            "composed_error_by_transition_mm": [float(comp[1 + 29 * t: 1 + 29 * (t + 1)].mean()) for t in range(k)],
+            "diversity_mm": float(np.nanmean(div)), "curves": {"specificity": spec.tolist(), "composed": comp.tolist()},
+            "wall_s": time.perf_counter() - t1}
     return {
-        "classification_mean": float(np.mean(accs)), "classification_real_test": real_acc,
-        "specificity_mean_mm": float(spec.mean()), "specificity_real_mm": float(real.mean()) if real is not None
-        else float("nan"), "composed_error_by_transition_mm": by_transition,
-        "diversity_mm": float(np.nanmean(div)), "diversity_real_mm": float(np.nanmean(div_real)),
-        "pairs": len(accs), "pairs_without_held_out": skipped, "samples_per_pair": samples,
-        "curves": {"specificity": spec.tolist(), "specificity_real": None if real is None else real.tolist(),
-                   "composed": comp.tolist()},
+        "paths": paths, "classification_real_test": real_acc,
+        "specificity_real_mm": float(real.mean()) if real is not None else float("nan"),
+        "diversity_real_mm": float(np.nanmean(div_real)), "specificity_real_curve": None if real is None else real.tolist(),
+        "pairs": len(pairs), "pairs_without_held_out": skipped, "samples_per_pair": samples,
         "train_transitions": len(data.train), "test_transitions": len(data.test), "data_source": data.source,
-        "train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
-        "train_config": {k: ck["config"][k] for k in ("lr", "batch", "n_critic", "gp_weight", "alpha_adv", "alpha_rec")},
-        "train_cpu_wall_s": ck.get("wall_time_s"), "eval_wall_s": time.perf_counter() - t0,
+        "eval_wall_s": time.perf_counter() - t0,
     }
 
 
+def checkpoint_info(checkpoint: Path) -> dict:
+    """What the report says about a training run."""
+    ck = load_checkpoint(checkpoint)
+    return {"train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
+            "train_config": {k: ck["config"][k] for k in ("lr", "batch", "n_critic", "gp_weight", "alpha_adv",
+                                                           "alpha_rec")},
+            "train_cpu_wall_s": ck.get("wall_time_s")}
+
+
 def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
-    """Fig. 6 (specificity per frame) and Fig. 7 (composed error per frame) of one rig."""
+    """Fig. 6 (specificity per frame) and Fig. 7 (composed error per frame) of one rig, each generator path."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -121,22 +163,26 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
 
     img_dir.mkdir(parents=True, exist_ok=True)
     out = []
+    styles = dict(zip(rec["paths"], ("-", ":")))
     fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
-    ax.plot(rec["curves"]["specificity"], label="generated -> nearest held-out")
-    if rec["curves"]["specificity_real"]:
-        ax.plot(rec["curves"]["specificity_real"], "--", label="held-out -> nearest other real")
+    for name, p in rec["paths"].items():
+        ax.plot(p["curves"]["specificity"], styles[name], label=f"generated -> nearest held-out ({PATH_NAMES[name]})")
+    if rec["specificity_real_curve"]:
+        ax.plot(rec["specificity_real_curve"], "--", label="held-out -> nearest other real")
     ax.set(xlabel="frame", ylabel="mean landmark distance (mm)", title=f"Specificity ({rig})")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     out.append(img_dir / f"gan_specificity_{rig}.png")
     fig.savefig(out[-1])
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
-    comp = rec["curves"]["composed"]
-    ax.plot(comp)
+    for name, p in rec["paths"].items():
+        comp = p["curves"]["composed"]
+        ax.plot(comp, styles[name], label=PATH_NAMES[name])
     for t in range(1, (len(comp) - 1) // 29):
         ax.axvline(29 * t, color="grey", lw=0.8, ls=":")
     ax.set(xlabel="frame", ylabel="error vs ground truth (mm)", title=f"Composed sequences ({rig})")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     out.append(img_dir / f"gan_composed_{rig}.png")
     fig.savefig(out[-1])
@@ -146,8 +192,6 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
 
 def write_docs(results: dict, md: Path, command: str, quick: bool) -> None:
     """docs/gan.md: the Table 5 numbers, plots, commands and wall times."""
-    from .report import render
-
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(render(results, command, quick))
 
@@ -176,16 +220,19 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
             (runs / rig).mkdir(parents=True, exist_ok=True)
             data.train.save(runs / rig / "train.npz")
             train(data.train, runs / rig, cfg, command=cmd, progress=not quick)
-        rec = evaluate_rig(data, ckpt, samples=8 if quick else SAMPLES, seed=seed)
+        onnx_path = export_generator_checkpoint(ckpt, runs / rig / "generator.onnx")  # what a user would ship
+        rec = evaluate_rig(data, generators(ckpt, onnx_path), samples=8 if quick else SAMPLES, seed=seed)
+        rec.update(checkpoint_info(ckpt), onnx=str(onnx_path))
         rec["data_wall_s"] = time.perf_counter() - t0 - rec["eval_wall_s"]
         rec["images"] = [str(p.relative_to(img_dir.parent.parent)) if p.is_relative_to(img_dir.parent.parent)
                          else str(p) for p in plot(rec, rig, img_dir)]
         results[rig] = rec
     json_path.parent.mkdir(parents=True, exist_ok=True)
-    keys = ("classification_mean", "specificity_mean_mm", "specificity_real_mm", "composed_error_by_transition_mm",
-            "diversity_mm", "diversity_real_mm")
-    json_path.write_text(json.dumps({r: ({k: v[k] for k in keys} if "skipped" not in v else v)
-                                     for r, v in results.items()}, indent=2) + "\n")
+    keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm", "diversity_mm")
+    real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
+    json_path.write_text(json.dumps({r: ({**{k: v[k] for k in real}, **{p: {k: m[k] for k in keys}
+                                                                       for p, m in v["paths"].items()}})
+                                     if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
     (json_path.with_name(json_path.stem + "_detail.json")).write_text(json.dumps(results, indent=1) + "\n")
     write_docs(results, md, command, quick)
     return results
@@ -197,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rigs", default="ours,ict")
     ap.add_argument("--runs", type=Path, default=None, help="training runs / data cache (default <cache>/gan)")
     ap.add_argument("--iters", type=int, default=None, help="training iterations where a rig has no final.pt "
-                    "(default 1600, about what the documented runs reached)")
+                    "(default 2200, what the documented runs reached)")
     ap.add_argument("--lr", type=float, default=5e-4, help="learning rate of such a training run")
     ap.add_argument("--batch", type=int, default=64, help="batch of such a training run")
     ap.add_argument("--seed", type=int, default=0)
@@ -208,17 +255,18 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     rigs = ["synthetic"] if args.quick else [r for r in args.rigs.split(",") if r]
     runs = args.runs or (cache_root() / ("quick" if args.quick else ""))
-    iters = args.iters if args.iters is not None else (15 if args.quick else 1600)
+    iters = args.iters if args.iters is not None else (15 if args.quick else 2200)
     command = "python -m training.gan.evaluate " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed, args.lr, args.batch)
     for rig, rec in res.items():
         if "skipped" in rec:
             print(f"{rig}: skipped ({rec['skipped']})")
         else:
-            print(f"{rig}: accuracy {rec['classification_mean']:.3f}, specificity {rec['specificity_mean_mm']:.2f} mm "
-                  f"(real {rec['specificity_real_mm']:.2f}), composed {np.round(rec['composed_error_by_transition_mm'], 2)}"
-                  f" mm, diversity {rec['diversity_mm']:.2f} mm (real {rec['diversity_real_mm']:.2f})")
-
+            for name, m in rec["paths"].items():
+                print(f"{rig} [{PATH_NAMES[name]}]: accuracy {m['classification_mean']:.3f}, specificity "
+                      f"{m['specificity_mean_mm']:.2f} mm (real {rec['specificity_real_mm']:.2f}), composed "
+                      f"{np.round(m['composed_error_by_transition_mm'], 2)} mm, diversity {m['diversity_mm']:.2f} mm "
+                      f"(real {rec['diversity_real_mm']:.2f})")
 
 if __name__ == "__main__":
     main()

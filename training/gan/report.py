@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+PATH_NAMES = {"onnx_runtime": "ONNX export via the runtime", "torch_checkpoint": "torch checkpoint, same numpy path"}
+
 _METHOD = """\
 ## Method (what we implement, and where we differ from the paper/official code)
 
@@ -41,11 +43,13 @@ _API = """\
 * `training.gan.train.load_generator(checkpoint) -> nn.Module` with the ONNX contract
   `forward(z f32 (B,128), start i64 (B,), end i64 (B,)) -> (srvf f32 (B,29,68,3) unit, amplitude f32 (B,))`
   (`exp_p` inside, `p` a buffer); exports with `torch.onnx.export(..., dynamo=False, opset_version=17)`.
-* `training.gan.generate`: `torch_callable(module)`, `noise(seed, *shape)`, `start_landmarks(neutral, label,
-  prototypes)`, `transition(gen, neutral, start, end, seed, labels, prototypes, count=None, start_config=None)`,
-  `compose(gen, neutral, sequence, seed, labels, prototypes, count=None, start_config=None)`,
-  `interpolate(gen, neutral, start, end, seed_a, seed_b, steps, labels, prototypes)`: numpy on top of any
-  generator callable (an onnxruntime session works the same). Checkpoints carry `labels` and `prototypes`.
+* `facemotion_runtime.compose` (numpy, what `FaceMotion.generate` runs): `compose(gen, neutral, sequence, seed,
+  labels, prototypes, count=None, frames=30, start=None, anchor_neutral=True)`, `transition(...)`,
+  `interpolate(gen, neutral, pair_a, pair_b, seed, ...)` (two label pairs), `interpolate_seeds(gen, neutral,
+  start, end, seed_a, seed_b, ...)` (two seeds of one pair), `noise`, `start_landmarks`, `onnx_callable(session)`,
+  on top of any generator callable `(z, start, end) -> (unit srvf, amplitude)`;
+  `training.gan.generate.torch_callable(module)` wraps a checkpoint's module to that contract.
+  Checkpoints carry `labels` and `prototypes`.
 """
 
 _METRICS = """\
@@ -82,26 +86,35 @@ def render(results: dict, command: str, quick: bool) -> str:
                   "not a result.", ""]
     lines += [f"Produced by `{command}` (numbers in `docs/results/gan.json`, curves in "
               "`docs/results/gan_detail.json`).", "", "## Results (Table 5)", "",
-              "| rig | accuracy (gen.) | accuracy (real test) | specificity mm | real spread mm | diversity mm | "
-              "real diversity mm | composed error per transition mm |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| rig | generator | accuracy (gen.) | accuracy (real test) | specificity mm | real spread mm | "
+              "diversity mm | real diversity mm | composed error per transition mm |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for rig, r in results.items():
         if "skipped" in r:
-            lines.append(f"| {rig} | skipped: {r['skipped']} |||||||")
+            lines.append(f"| {rig} | skipped: {r['skipped']} ||||||||")
             continue
-        comp = ", ".join(_f(x) for x in r["composed_error_by_transition_mm"])
-        lines.append(f"| {rig} | {_f(100 * r['classification_mean'], 1)}% | {_f(100 * r['classification_real_test'], 1)}%"
-                     f" | {_f(r['specificity_mean_mm'])} | {_f(r['specificity_real_mm'])} | {_f(r['diversity_mm'])} | "
-                     f"{_f(r['diversity_real_mm'])} | {comp} |")
+        for path, m in r["paths"].items():
+            comp = ", ".join(_f(x) for x in m["composed_error_by_transition_mm"])
+            lines.append(f"| {rig} | {PATH_NAMES.get(path, path)} | {_f(100 * m['classification_mean'], 1)}% | "
+                         f"{_f(100 * r['classification_real_test'], 1)}% | {_f(m['specificity_mean_mm'])} | "
+                         f"{_f(r['specificity_real_mm'])} | {_f(m['diversity_mm'])} | {_f(r['diversity_real_mm'])} | "
+                         f"{comp} |")
+    lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
+              "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
+              "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
+              "end in neutral are anchored on the neutral, as `FaceMotion.generate` does. The shipped "
+              "`models/generator.onnx` is trained on every subject, so it is not scored on these held-out subjects."]
     lines += ["", "Goal: accuracy >= 90%, specificity close to the real spread, composed error flat across "
               "transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
     for rig, r in results.items():
         if "skipped" in r:
             continue
-        comp = r["composed_error_by_transition_mm"]
-        lines += [f"* **{rig}**: accuracy {'meets' if r['classification_mean'] >= 0.9 else 'misses'} the 90% goal; "
-                  f"specificity is {r['specificity_mean_mm'] / r['specificity_real_mm']:.1f}x the real spread; "
-                  f"samples of one pair spread {r['diversity_mm'] / r['diversity_real_mm']:.2f}x as much as the real "
+        m = r["paths"][next(iter(r["paths"]))]
+        comp = m["composed_error_by_transition_mm"]
+        lines += [f"* **{rig}** ({PATH_NAMES.get(next(iter(r['paths'])))}): accuracy "
+                  f"{'meets' if m['classification_mean'] >= 0.9 else 'misses'} the 90% goal; "
+                  f"specificity is {m['specificity_mean_mm'] / r['specificity_real_mm']:.1f}x the real spread; "
+                  f"samples of one pair spread {m['diversity_mm'] / r['diversity_real_mm']:.2f}x as much as the real "
                   f"transitions do; the composed error goes {' -> '.join(_f(x) for x in comp)} mm over the "
                   f"transitions ({'grows' if comp[-1] > 1.15 * comp[0] else 'stays flat'}, last/first "
                   f"{comp[-1] / comp[0]:.2f}).", ""]
@@ -120,7 +133,9 @@ def render(results: dict, command: str, quick: bool) -> str:
                   f"* training: `{r['train_command']}`: {r['train_iterations']} iterations, "
                   f"{_f(r['train_cpu_wall_s'], 0)} s CPU wall time (1 thread, shared 2-core machine); "
                   f"config {r.get('train_config')}",
-                  f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s (data {_f(r.get('data_wall_s'), 0)} s)", ""]
+                  f"* ONNX export: `{r.get('onnx')}`",
+                  f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s for both generators "
+                  f"(data {_f(r.get('data_wall_s'), 0)} s)", ""]
         for img in r.get("images", []):
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
