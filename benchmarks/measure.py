@@ -49,7 +49,7 @@ def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: in
         with thread_limit(t):
             fns = {"api": ApiTransition(setup.models_dir, t),
                    "torch_eager": TorchTransition(setup.generator.torch_module, setup.decoder.torch_module,
-                                                  setup.face)}
+                                                  setup.face, setup.generator.onnx_path)}
             if variants:
                 fns["ort_stages"] = OrtTransition(setup.generator.onnx_path, setup.decoder.onnx_path, setup.face, t)
             if variants and setup.fast_decoder is not None:

@@ -2,11 +2,13 @@
 
 * :class:`ApiTransition` -- the product: ``FaceMotion.generate([a, b])`` on a models folder
   (onnxruntime generator, SRVF integration in numpy, onnxruntime decoder, displacement, ``Sequence``).
-* :class:`OrtTransition` -- the same stages written out here on two ONNX files (no manifest needed).
-* :class:`TorchTransition` -- the torch-eager baseline: torch generator + the same numpy SRVF
-  integration + torch decoder, CPU, ``torch.no_grad``.
-Thread counts: onnxruntime ``intra_op_num_threads``; torch ``set_num_threads`` and numpy's BLAS
-through :func:`benchmarks.timing.threads` (the caller wraps the timing in it).
+* :class:`OrtTransition` -- the same stages on two ONNX files (no manifest needed): the generator
+  session through :func:`facemotion_runtime.compose.compose`, then the decoder session.
+* :class:`TorchTransition` -- the torch-eager baseline: the torch generator (``torch_callable``) through
+  the same :func:`~facemotion_runtime.compose.compose` + torch decoder, CPU, ``torch.no_grad``.
+All three play ``labels[0] -> labels[1]`` with seed 0 (labels and prototypes from the generator's ONNX
+metadata, :func:`generator_contract`). Thread counts: onnxruntime ``intra_op_num_threads``; torch
+``set_num_threads`` and numpy's BLAS through :func:`benchmarks.timing.threads` (the caller wraps the timing in it).
 """
 
 from __future__ import annotations
@@ -14,22 +16,25 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from facemotion_runtime.motion import Motion, displace, landmark_track
-from facemotion_runtime.sphere import normalise_point
+from facemotion_runtime.compose import GeneratorFn, compose, onnx_callable
+from facemotion_runtime.models import GeneratorContract, parse_generator
+from facemotion_runtime.motion import displace
 
 from .bench_models import Face
 
-LATENT = 128
+
+def generator_contract(generator_onnx: Path) -> GeneratorContract:
+    """Labels, prototypes and latent size from a generator ONNX file's metadata."""
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(str(generator_onnx), load_external_data=False).metadata_props}
+    return parse_generator(meta, Path(generator_onnx).name)
 
 
-def _z(seed: int = 0, batch: int = 1) -> np.ndarray:
-    return np.random.default_rng(seed).standard_normal((batch, LATENT)).astype(np.float32)
-
-
-def _play(srvf: np.ndarray, amplitude: np.ndarray, lm: np.ndarray) -> np.ndarray:
-    """Unit SRVF (29, 68, 3) + amplitude -> landmark displacements (30, 68, 3) float32 from neutral ``lm``."""
-    motion = Motion(normalise_point(np.asarray(srvf, np.float64)), np.maximum(float(amplitude), 0.0))
-    return (landmark_track(motion, lm, reference=lm) - lm).astype(np.float32)
+def _displacements(gen: GeneratorFn, contract: GeneratorContract, lm: np.ndarray) -> np.ndarray:
+    """Landmark displacements (30, 68, 3) float32 of ``labels[0] -> labels[1]``, seed 0, from neutral ``lm``."""
+    track = compose(gen, lm, [0, 1], 0, contract.labels, contract.prototypes, latent_dim=contract.latent_dim)
+    return (track - lm).astype(np.float32)
 
 
 class ApiTransition:
@@ -57,33 +62,34 @@ class OrtTransition:
         from facemotion_runtime.session import session_options
 
         prov = ["CPUExecutionProvider"]
-        self.gen = ort.InferenceSession(str(generator), session_options(threads), providers=prov)
+        self.gen = onnx_callable(ort.InferenceSession(str(generator), session_options(threads), providers=prov))
         self.dec = ort.InferenceSession(str(decoder), session_options(threads), providers=prov)
+        self.contract = generator_contract(generator)
         self.neutral = face.neutral.astype(np.float32)
         self.lm = face.neutral[face.landmarks]
 
     def __call__(self) -> np.ndarray:
-        srvf, amp = self.gen.run(None, {"z": _z(), "start": np.zeros(1, np.int64), "end": np.ones(1, np.int64)})
-        d_lm = _play(srvf[0], amp[0], self.lm)
+        d_lm = _displacements(self.gen, self.contract, self.lm)
         return displace(self.neutral, self.dec.run(None, {"landmark_displacement": d_lm})[0])
 
 
 class TorchTransition:
-    """The torch-eager baseline on the torch modules (same weights as their ONNX exports)."""
+    """The torch-eager baseline on the torch modules (same weights as their ONNX exports, whose metadata
+    ``generator_onnx`` gives the labels and prototypes)."""
 
-    def __init__(self, generator, decoder, face: Face):
+    def __init__(self, generator, decoder, face: Face, generator_onnx: Path):
         import torch
 
+        from training.gan.generate import torch_callable
+
         self.torch = torch
-        self.gen, self.dec = generator.eval(), decoder.eval()
+        self.gen, self.dec = torch_callable(generator.eval()), decoder.eval()
+        self.contract = generator_contract(generator_onnx)
         self.neutral = face.neutral.astype(np.float32)
         self.lm = face.neutral[face.landmarks]
 
     def __call__(self) -> np.ndarray:
-        torch = self.torch
-        with torch.no_grad():
-            srvf, amp = self.gen(torch.from_numpy(_z()), torch.zeros(1, dtype=torch.int64),
-                                 torch.ones(1, dtype=torch.int64))
-            d_lm = _play(srvf[0].numpy(), amp[0].item(), self.lm)
-            d = self.dec(torch.from_numpy(d_lm)).numpy()
+        d_lm = _displacements(self.gen, self.contract, self.lm)
+        with self.torch.no_grad():
+            d = self.dec(self.torch.from_numpy(d_lm)).numpy()
         return displace(self.neutral, d)

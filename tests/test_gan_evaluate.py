@@ -6,10 +6,14 @@ import json
 
 import numpy as np
 import pytest
+from _standins import LABELS, StandInGenerator, cached_models, prototypes
+from facemotion_runtime import FaceMotion
+from facemotion_runtime.normalise import normalise
 
 from training.gan import metrics
 from training.gan.evaldata import sequences, synthetic_data
-from training.gan.evaluate import eval_pairs, main
+from training.gan.evaluate import composed_tracks, eval_pairs, main, onnx_generator, pair_tracks
+from training.gan.generate import torch_callable
 
 
 def test_metrics_on_known_tracks():
@@ -44,14 +48,44 @@ def test_synthetic_composed_ground_truth_chains():
     assert not set(data.train.subject) & set(data.test.subject)
 
 
+def test_evaluation_tracks_are_facemotion_landmark_tracks(tmp_path_factory):
+    """What the evaluation scores is what FaceMotion gives for the same generator file and seed."""
+    models = cached_models(tmp_path_factory)  # a tiny generator exported to ONNX, in a models folder
+    fm = FaceMotion.load(models, threads=1)
+    gen = onnx_generator(models / "generator.onnx")  # how evaluate opens an exported generator
+    lm = fm.face.vertices[fm.landmark_indices]
+    ref = normalise(lm).shape  # evaluate plays generated motions on a normalised reference face
+    protos = prototypes()
+    for i, (a, b) in enumerate([(1, 3), (0, 10), (4, 0)]):
+        want, _ = fm.landmark_track([LABELS[a], LABELS[b]], seed=100 + i, neutral_landmarks=ref)
+        np.testing.assert_array_equal(pair_tracks(gen, ref, LABELS, protos, a, b, 100 + i, 1)[0], want)
+        batch = pair_tracks(gen, ref, LABELS, protos, a, b, 100 + i, 8)  # the 8 samples of one generator call
+        np.testing.assert_allclose(batch[0], want, atol=1e-6)
+    seq = (3, 10, 0, 6)  # through a transition into neutral (anchored)
+    want, _ = fm.landmark_track([LABELS[x] for x in seq], seed=9)
+    np.testing.assert_array_equal(composed_tracks(gen, lm, LABELS, protos, seq, 9, 1)[0], want)
+    np.testing.assert_allclose(composed_tracks(gen, lm, LABELS, protos, seq, 9, 5)[0], want, atol=1e-4)
+    # the torch module the ONNX file was exported from, through the same numpy path (float32 kernels differ)
+    torch_gen = torch_callable(StandInGenerator(seed=0).eval())
+    np.testing.assert_allclose(composed_tracks(torch_gen, lm, LABELS, protos, seq, 9, 1)[0], want, atol=1e-4)
+
+
 @pytest.mark.slow
 def test_quick_evaluation_end_to_end(tmp_path):
     md, js, img = tmp_path / "gan.md", tmp_path / "gan.json", tmp_path / "img"
     main(["--quick", "--runs", str(tmp_path / "runs"), "--md", str(md), "--json", str(js), "--img-dir", str(img)])
-    res = json.loads(js.read_text())["synthetic"]
-    assert set(res) == {"classification_mean", "specificity_mean_mm", "specificity_real_mm",
-                        "composed_error_by_transition_mm", "diversity_mm", "diversity_real_mm"}
-    assert 0.0 <= res["classification_mean"] <= 1.0 and len(res["composed_error_by_transition_mm"]) == 3
-    assert all(np.isfinite(v) and v >= 0 for k, v in res.items() if k.endswith("_mm") and not isinstance(v, list))
+    rec = json.loads(js.read_text())["synthetic"]
+    assert set(rec) == {"classification_real_test", "specificity_real_mm", "diversity_real_mm", "onnx_runtime",
+                        "torch_checkpoint"}
+    for path in ("onnx_runtime", "torch_checkpoint"):
+        res = rec[path]
+        assert set(res) == {"classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
+                            "diversity_mm"}
+        assert 0.0 <= res["classification_mean"] <= 1.0 and len(res["composed_error_by_transition_mm"]) == 3
+        assert all(np.isfinite(v) and v >= 0 for k, v in res.items() if k.endswith("_mm") and not isinstance(v, list))
+    # the ONNX export and its checkpoint score alike through the same numpy composition
+    for k in ("specificity_mean_mm", "diversity_mm"):
+        assert rec["onnx_runtime"][k] == pytest.approx(rec["torch_checkpoint"][k], rel=1e-4)
     assert (img / "gan_specificity_synthetic.png").is_file() and (img / "gan_composed_synthetic.png").is_file()
     assert "Quick run" in md.read_text() and (tmp_path / "runs" / "synthetic" / "final.pt").is_file()
+    assert "ONNX export via the runtime" in md.read_text() and (tmp_path / "runs" / "synthetic" / "generator.onnx").is_file()

@@ -131,10 +131,10 @@ def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], see
     return out[0] if count is None else out
 
 
-def transition(gen: GeneratorFn, neutral: np.ndarray, start: str | int, end: str | int, seed: int | None,
+def transition(gen: GeneratorFn, neutral: np.ndarray, a: str | int, b: str | int, seed: int | None,
                labels: Seq[str], prototypes: np.ndarray, **kwargs) -> np.ndarray:
-    """One transition ``start -> end``: :func:`compose` over two labels (same keywords)."""
-    return compose(gen, neutral, [start, end], seed, labels, prototypes, **kwargs)
+    """One transition ``a -> b``: :func:`compose` over two labels (same keywords)."""
+    return compose(gen, neutral, [a, b], seed, labels, prototypes, **kwargs)
 
 
 def frame_labels(names: Seq[str], frames: int = FRAMES) -> list[str]:

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from facemotion_runtime.compose import GeneratorFn, compose, onnx_callable, transition
+from facemotion_runtime.session import OnnxModel
 
 from export.export_generator import export_generator_checkpoint
 
@@ -76,11 +77,14 @@ def composed_tracks(gen: GeneratorFn, neutral: np.ndarray, labels: list[str], pr
     return compose(gen, neutral, list(sequence), seed, labels, prototypes, count=samples, start=start)
 
 
+def onnx_generator(onnx_path: Path) -> GeneratorFn:
+    """An exported generator on onnxruntime, as ``FaceMotion`` runs it (:class:`~facemotion_runtime.session.OnnxModel`)."""
+    return onnx_callable(OnnxModel(onnx_path, threads=1))
+
+
 def generators(checkpoint: Path, onnx_path: Path) -> dict[str, GeneratorFn]:
     """The two generator paths scored: the exported ONNX through onnxruntime, and the torch checkpoint."""
-    from facemotion_runtime.session import OnnxModel
-
-    return {"onnx_runtime": onnx_callable(OnnxModel(onnx_path, threads=1)),
+    return {"onnx_runtime": onnx_generator(onnx_path),
             "torch_checkpoint": torch_callable(load_generator(load_checkpoint(checkpoint)))}
 
 

@@ -1,0 +1,160 @@
+"""facemotion_runtime.compose: the one composition of generated transitions, on stand-in generators.
+
+The ONNX stand-in runs through ``onnx_callable``, its torch module (same weights) through
+``training.gan.generate.torch_callable``; both go through the same numpy code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+from _standins import LABELS, StandInGenerator, cached_models, face_mesh, prototypes
+from facemotion_runtime import FaceMotion, sphere
+from facemotion_runtime import compose as c
+from facemotion_runtime.errors import InputError, LabelError
+from facemotion_runtime.motion import encode_motion, landmark_track
+from facemotion_runtime.normalise import normalise
+from facemotion_runtime.srvf import from_unit, resample_srvf, to_unit
+
+from training.gan import metrics
+from training.gan.generate import torch_callable
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    return cached_models(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def gen(models):
+    return c.onnx_callable(ort.InferenceSession(str(models / "generator.onnx"), providers=["CPUExecutionProvider"]))
+
+
+@pytest.fixture(scope="module")
+def neutral():
+    v, _, lm = face_mesh()
+    return v[lm]
+
+
+def _by_hand(gen, neutral, ids, seed, frames, anchor=True):
+    """The composition written out step by step, one transition after the other (no batching tricks)."""
+    k = len(ids) - 1
+    z = np.random.default_rng(seed).standard_normal((k, 128)).astype(np.float32)
+    q, amp = gen(z, np.asarray(ids[:-1]), np.asarray(ids[1:]))
+    protos = prototypes()
+    start = neutral.copy() if LABELS[ids[0]] == "neutral" else neutral + protos[ids[0]] * normalise(neutral).scale
+    parts = [start[None]]
+    for i in range(k):
+        full = from_unit(sphere.normalise_point(q[i]), np.maximum(np.float64(amp[i]), 0.0))
+        if frames != 30:
+            full = resample_srvf(full, frames - 1)
+        track = landmark_track(to_unit(full), start, reference=neutral)
+        if anchor and LABELS[ids[i + 1]] == "neutral":
+            track = track + np.linspace(0.0, 1.0, frames)[:, None, None] * (neutral - track[-1])
+        parts.append(track[1:])
+        start = track[-1]
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("names,seed,frames", [(["neutral", "bareteeth", "eyebrow", "lips_up", "neutral"], 0, 30),
+                                               (["eyebrow", "mouth_open", "neutral", "high_smile"], 3, 12),
+                                               (["cheeks_in", "neutral"], 5, 45)])
+def test_compose_equals_the_step_by_step_recomputation(gen, neutral, names, seed, frames):
+    """Pins the composition bit for bit: any change of noise, start, re-sampling, integration or anchoring fails."""
+    ids = [LABELS.index(n) for n in names]
+    track = c.compose(gen, neutral, names, seed, LABELS, prototypes(), frames=frames)
+    assert track.shape == ((len(names) - 1) * (frames - 1) + 1, 68, 3)
+    np.testing.assert_array_equal(track, _by_hand(gen, neutral, ids, seed, frames))
+    free = c.compose(gen, neutral, names, seed, LABELS, prototypes(), frames=frames, anchor_neutral=False)
+    np.testing.assert_array_equal(free, _by_hand(gen, neutral, ids, seed, frames, anchor=False))
+
+
+def test_facemotion_landmark_track_is_the_composition(models, gen, neutral):
+    fm = FaceMotion.load(models, threads=1)
+    names = ["neutral", "mouth_open", "bareteeth", "neutral"]
+    track, labels = fm.landmark_track(names, seed=7, frames=20)
+    np.testing.assert_array_equal(track, c.compose(gen, fm.face.vertices[fm.landmark_indices], names, 7, LABELS,
+                                                   prototypes(), frames=20))
+    assert labels == c.frame_labels(names, 20) and len(labels) == len(track)
+    assert labels[:10] == ["neutral"] * 10 and labels[10] == "mouth_open" and labels[-1] == "neutral"
+
+
+def test_batched_samples_are_the_single_draws(gen, neutral):
+    names, n = ["bareteeth", "eyebrow", "neutral"], 4
+    batch = c.compose(gen, neutral, names, 11, LABELS, prototypes(), count=n)
+    assert batch.shape == (n, 59, 68, 3)
+    z = c.noise(11, n, 2)
+    for j in range(n):  # sample j is the sequence of its own noise rows (one generator call per sample)
+        one = c.compose(gen, neutral, names, None, LABELS, prototypes(), z=z[j])
+        np.testing.assert_allclose(batch[j], one, atol=1e-5)
+    np.testing.assert_allclose(batch[0], c.compose(gen, neutral, names, 11, LABELS, prototypes()), atol=1e-5)
+    assert metrics.mean_pairwise(batch) > 1e-2  # the samples differ
+    np.testing.assert_allclose(batch[:, -1], np.broadcast_to(neutral, (n, 68, 3)), atol=1e-9)  # anchored
+
+
+def test_transition_starts_at_prototype_and_plays_the_motion(gen, neutral):
+    protos = prototypes()
+    track = c.transition(gen, neutral, "bareteeth", "eyebrow", 7, LABELS, protos)
+    assert track.shape == (30, 68, 3)
+    np.testing.assert_allclose(track[0], neutral + protos[1] * normalise(neutral).scale, atol=1e-9)
+    m = c.motions(gen, [1], [3], c.noise(7, 1))
+    back = encode_motion(track, reference=neutral)
+    np.testing.assert_allclose(back.unit, m.unit[0], atol=1e-6)
+    np.testing.assert_allclose(back.amplitude, m.amplitude[0], rtol=1e-6)
+    t0 = c.transition(gen, neutral, "neutral", "lips_up", 3, LABELS, protos)
+    np.testing.assert_array_equal(t0[0], neutral)
+    np.testing.assert_array_equal(t0, c.transition(gen, neutral, 0, 6, 3, LABELS, protos))  # ids or names
+    s = neutral + 1.5
+    np.testing.assert_array_equal(c.transition(gen, neutral, 0, 6, 3, LABELS, protos, start=s)[0], s)
+
+
+def test_torch_module_and_its_onnx_export_compose_alike(gen, neutral):
+    torch_gen = torch_callable(StandInGenerator(seed=0).eval())  # the weights the stand-in ONNX was exported from
+    names = ["neutral", "high_smile", "mouth_side"]
+    a = c.compose(torch_gen, neutral, names, 2, LABELS, prototypes(), count=3)
+    b = c.compose(gen, neutral, names, 2, LABELS, prototypes(), count=3)
+    assert np.abs(b - neutral).max() > 1.0  # the motion is visible (mm)
+    np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def test_interpolate_seeds_follows_the_geodesic(gen, neutral):
+    protos = prototypes()
+    tracks = c.interpolate_seeds(gen, neutral, "bareteeth", "mouth_up", 1, 2, LABELS, protos, steps=5)
+    assert tracks.shape == (5, 30, 68, 3)
+    np.testing.assert_allclose(tracks[0], c.transition(gen, neutral, "bareteeth", "mouth_up", 1, LABELS, protos),
+                               atol=1e-5)
+    np.testing.assert_allclose(tracks[-1], c.transition(gen, neutral, "bareteeth", "mouth_up", 2, LABELS, protos),
+                               atol=1e-5)
+    q = encode_motion(tracks, reference=neutral).unit
+    d = sphere.distance(q[0], q)
+    assert np.all(np.diff(d) > 0)  # moves monotonically away from the first motion
+    np.testing.assert_allclose(d[2], 0.5 * d[-1], rtol=1e-5)  # the midpoint is halfway
+
+
+def test_interpolate_pairs_blends_two_transitions(gen, neutral):
+    protos = prototypes()
+    tracks = c.interpolate(gen, neutral, ("neutral", "cheeks_in"), ("eyebrow", "mouth_open"), 4, LABELS, protos,
+                           steps=3, frames=10)
+    assert tracks.shape == (3, 10, 68, 3)
+    np.testing.assert_allclose(tracks[0], c.transition(gen, neutral, "neutral", "cheeks_in", 4, LABELS, protos,
+                                                       frames=10), atol=1e-5)
+    np.testing.assert_allclose(tracks[-1], c.transition(gen, neutral, "eyebrow", "mouth_open", 4, LABELS, protos,
+                                                        frames=10), atol=1e-5)
+    start = c.start_landmarks(neutral, LABELS.index("eyebrow"), LABELS, protos)
+    np.testing.assert_allclose(tracks[1, 0], 0.5 * (neutral + start), atol=1e-9)
+
+
+def test_label_and_argument_errors(gen, neutral):
+    with pytest.raises(LabelError, match="unknown label 'smirk'; valid labels: neutral, bareteeth"):
+        c.compose(gen, neutral, ["neutral", "smirk"], 0, LABELS, prototypes())
+    with pytest.raises(LabelError, match="outside 0..12"):
+        c.transition(gen, neutral, 13, 0, 0, LABELS, prototypes())
+    with pytest.raises(InputError, match="at least two labels"):
+        c.compose(gen, neutral, ["neutral"], 0, LABELS, prototypes())
+    with pytest.raises(InputError, match=">= 2"):
+        c.compose(gen, neutral, ["neutral", "eyebrow"], 0, LABELS, prototypes(), frames=1)
+    with pytest.raises(InputError, match="steps"):
+        c.interpolate_seeds(gen, neutral, "neutral", "eyebrow", 0, 1, LABELS, prototypes(), steps=1)
+    with pytest.raises(InputError, match="label pairs"):
+        c.interpolate(gen, neutral, ("neutral",), ("neutral", "eyebrow"), 0, LABELS, prototypes())
