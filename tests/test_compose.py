@@ -158,3 +158,15 @@ def test_label_and_argument_errors(gen, neutral):
         c.interpolate_seeds(gen, neutral, "neutral", "eyebrow", 0, 1, LABELS, prototypes(), steps=1)
     with pytest.raises(InputError, match="label pairs"):
         c.interpolate(gen, neutral, ("neutral",), ("neutral", "eyebrow"), 0, LABELS, prototypes())
+
+
+def test_facemotion_interpolate_seeds_ends_on_the_two_seeds(models):
+    fm = FaceMotion.load(models, threads=1)
+    mix = fm.interpolate_seeds(("neutral", "mouth_open"), 1, 2, steps=4, frames=10)
+    assert len(mix) == 4 and all(s.num_frames == 10 for s in mix)
+    a = fm.generate(["neutral", "mouth_open"], seed=1, frames=10)
+    b = fm.generate(["neutral", "mouth_open"], seed=2, frames=10)
+    np.testing.assert_allclose(mix[0].vertices, a.vertices, atol=1e-3)
+    np.testing.assert_allclose(mix[-1].vertices, b.vertices, atol=1e-3)
+    assert np.abs(a.vertices - b.vertices).max() > 1e-2  # two seeds, two motions
+    assert mix[1].labels[0] == "mouth_open:seed1:0.67+seed2:0.33"

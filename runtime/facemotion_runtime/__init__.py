@@ -3,7 +3,8 @@
 The maths of the method lives here, once, and training and export import it:
 :mod:`~facemotion_runtime.srvf` (SRVF encode/decode, amplitude), :mod:`~facemotion_runtime.sphere`
 (the unit Hilbert sphere), :mod:`~facemotion_runtime.normalise` (landmark normalisation),
-:mod:`~facemotion_runtime.motion` (a motion applied to a face), :mod:`~facemotion_runtime.mesh_io`
+:mod:`~facemotion_runtime.motion` (a motion applied to a face), :mod:`~facemotion_runtime.compose`
+(generated transitions composed into landmark tracks, over any generator callable), :mod:`~facemotion_runtime.mesh_io`
 and :mod:`~facemotion_runtime.sequence` (meshes and 4D sequences). :class:`FaceMotion`
 (:mod:`~facemotion_runtime.api`) runs the ONNX models; ``facemotion`` (:mod:`~facemotion_runtime.cli`)
 is its command line.

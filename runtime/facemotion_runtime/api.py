@@ -4,11 +4,12 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
 
 1. the generator gives each pair ``(l_i, l_i+1)`` a unit SRVF (29, 68, 3) and an amplitude (curve length
    of the track normalised by the face's neutral landmarks), ``z`` from ``np.random.default_rng(seed)``;
-2. each motion is re-sampled in SRVF time to ``frames`` frames (:func:`~.srvf.resample_srvf`) and played
-   with :func:`~.motion.landmark_track` from the previous transition's last frame (the first starts at
-   the neutral landmarks, or for a non-neutral first label the neutral plus its prototype apex
-   displacement (generator metadata ``prototypes``)), reference = the neutral
-   landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
+2. each motion is re-sampled in SRVF time to ``frames`` frames and played from the previous transition's
+   last frame (the first starts at the neutral landmarks, or for a non-neutral first label the neutral
+   plus its prototype apex displacement (generator metadata ``prototypes``)), reference = the neutral
+   landmarks; a transition into "neutral" ends on the neutral; consecutive transitions share their
+   boundary frame, so there are ``k*(frames-1)+1`` frames. Steps 1-2 are :func:`~.compose.compose`,
+   the one composition (the GAN evaluation and the benchmark run it too);
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
    runs of :data:`DECODE_CHUNK` frames (small runs stay in cache and bound onnxruntime's arena; the
    output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
