@@ -107,6 +107,14 @@ def render(results: dict, command: str, quick: bool) -> str:
     lines += ["", "Goal: accuracy >= 90%, specificity close to the real spread, composed error flat across "
               "transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
     for rig, r in results.items():
+        if "skipped" in r or len(r["paths"]) < 2:
+            continue
+        a, b = list(r["paths"].values())[:2]
+        diff = max(abs(np.asarray(a[k], float) - np.asarray(b[k], float)).max()
+                   for k in ("specificity_mean_mm", "diversity_mm", "composed_error_by_transition_mm"))
+        lines += [f"* **{rig}**: the two generator paths differ by at most {diff:.1e} mm in the distance metrics "
+                  f"(accuracy {_f(100 * abs(a['classification_mean'] - b['classification_mean']), 2)} points).", ""]
+    for rig, r in results.items():
         if "skipped" in r:
             continue
         m = r["paths"][next(iter(r["paths"]))]
