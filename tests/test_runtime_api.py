@@ -151,6 +151,10 @@ def test_generate_to_glb(fm, tmp_path):
 
     seq = fm.generate(["neutral", "high_smile"], seed=5, frames=9)
     path = fm.generate_to(tmp_path / "a.glb", ["neutral", "high_smile"], seed=5, frames=9, chunk=4)
+    err = np.linalg.norm(read_glb(path).frames() * 1000.0 - seq.vertices, axis=-1)
+    assert err.max() <= 0.05  # the compact basis .glb: every vertex within 0.05 mm
+    path = fm.generate_to(tmp_path / "f.glb", ["neutral", "high_smile"], seed=5, frames=9, chunk=4,
+                          format="glb-frames")
     np.testing.assert_allclose(read_glb(path).frames() * 1000.0, seq.vertices, atol=1e-3)
 
 

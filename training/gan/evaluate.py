@@ -37,9 +37,8 @@ import torch
 from facemotion_runtime.compose import GeneratorFn, compose, onnx_callable, transition
 from facemotion_runtime.session import OnnxModel
 
-from export.export_generator import export_generator_checkpoint
-
 import training.cache
+from export.export_generator import export_generator_checkpoint
 
 from . import metrics
 from .evaldata import EvalData, displacements, rig_data, synthetic_data
