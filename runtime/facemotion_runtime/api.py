@@ -168,9 +168,9 @@ class FaceMotion:
         """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
         d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
         d = d.reshape(-1, *d.shape[-2:]).astype(np.float32)
-        out = [self.bundle.decoder.run(None, {"landmark_displacement": d[i:i + chunk]})[0]
-               for i in range(0, len(d), max(1, chunk))]
-        return np.concatenate(out) if out else np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+        if not len(d):
+            return np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+        return self.bundle.decoder.run_chunks("landmark_displacement", d, chunk)  # chunks run concurrently
 
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:

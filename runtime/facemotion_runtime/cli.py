@@ -27,7 +27,7 @@ PREVIEW_FPS = 15.0  # GIF frame rate at most (a GIF's delays are in 10 ms steps;
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", type=Path, default=None, help="models folder (default: the bundled models)")
-    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: usable CPUs)")
+    p.add_argument("--threads", type=int, default=None, help="decoder runs at once, one CPU thread each (default: usable CPUs)")
 
 
 def _output(p: argparse.ArgumentParser) -> None:

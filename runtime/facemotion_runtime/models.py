@@ -36,6 +36,7 @@ import numpy as np
 from .errors import ModelError
 from .mesh_io import Mesh, read_mesh
 from .session import OnnxModel
+from .threads import default_threads
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -223,8 +224,11 @@ class ModelBundle:
         if len(dc.landmarks) != self.generator_contract.num_landmarks:
             raise ModelError(f"the decoder has {len(dc.landmarks)} landmarks, the generator "
                              f"{self.generator_contract.num_landmarks}; rebuild the models together")
-        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, threads, gen_meta)
-        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, threads, dec_meta)
+        # ``threads`` = concurrent single-threaded decoder runs over frame chunks; the generator's one short run
+        # per call gets the caller's thread (an intra-op pool would only spin through the decode, see session.py)
+        self.threads = int(threads) if threads else default_threads()
+        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, 1, gen_meta)
+        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, 1, dec_meta, workers=self.threads)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, providers: list[str] | None = None,

@@ -1,0 +1,81 @@
+"""Threads that help: ``threads=N`` = N concurrent single-threaded decoder runs, the generator on the caller's
+thread, no spinning pools; output bit-identical whatever the thread count."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from _standins import cached_models
+from facemotion_runtime import FaceMotion
+from facemotion_runtime.threads import default_threads
+
+
+def _intra(model) -> int:
+    return model.session.get_session_options().intra_op_num_threads
+
+
+def test_threads_set_concurrent_decoder_runs_not_intra_op_pools(tmp_path_factory):
+    models = cached_models(tmp_path_factory)
+    fm = FaceMotion.load(models, threads=3)
+    assert fm.bundle.threads == 3 and fm.bundle.decoder.workers == 3
+    assert _intra(fm.bundle.generator) == 1 and _intra(fm.bundle.decoder) == 1
+    assert FaceMotion.load(models).bundle.decoder.workers == default_threads()
+
+
+def test_output_is_bit_identical_for_any_thread_count(tmp_path_factory):
+    models = cached_models(tmp_path_factory)
+    labels = ["neutral", "high_smile", "mouth_open", "neutral"]
+    ref = FaceMotion.load(models, threads=1).generate(labels, seed=5).vertices
+    for t in (2, 3, 7):
+        fm = FaceMotion.load(models, threads=t)
+        assert np.array_equal(fm.generate(labels, seed=5).vertices, ref), t
+        chunks = np.concatenate([c.vertices for c in fm.generate_chunks(labels, seed=5, chunk=10)])
+        assert np.array_equal(chunks, ref), t
+
+
+def test_decoder_chunks_really_run_concurrently(tmp_path_factory):
+    fm = FaceMotion.load(cached_models(tmp_path_factory), threads=3)
+    dec = fm.bundle.decoder
+    run, lock = dec.run, threading.Lock()
+    state = {"now": 0, "most": 0, "rows": 0}
+
+    def slow_run(outputs, feeds):
+        with lock:
+            state["now"] += 1
+            state["most"] = max(state["most"], state["now"])
+        time.sleep(0.02)  # long enough for the other workers to start theirs
+        try:
+            out = run(outputs, feeds)
+        finally:
+            with lock:
+                state["now"] -= 1
+                state["rows"] += len(feeds["landmark_displacement"])
+        return out
+
+    dec.run = slow_run
+    d = np.random.default_rng(0).normal(size=(30, len(fm.landmark_indices), 3))
+    out = fm.decode(d, chunk=4)  # 8 chunks on 3 workers
+    dec.run = run
+    assert state["most"] == 3 and state["rows"] == 30
+    assert np.array_equal(out, fm.decode(d, chunk=4))
+
+
+def test_more_threads_do_not_burn_cpu(tmp_path_factory):
+    """Spinning intra-op workers (the generator's after its one short run) used to triple the CPU time of a
+    transition with 2 threads; concurrent single-threaded runs only use the CPU they compute with."""
+    models = cached_models(tmp_path_factory)
+    labels = ["neutral", "high_smile", "neutral"]
+    cpu = {}
+    for t in (1, 2):
+        fm = FaceMotion.load(models, threads=t)
+        fm.decode_chunk = 1  # many short decoder runs, each followed by spinning in the old pools
+        fm.generate(labels, seed=0)
+        times = []
+        for _ in range(5):
+            c0 = time.process_time()
+            fm.generate(labels, seed=0)
+            times.append(time.process_time() - c0)
+        cpu[t] = float(np.median(times))
+    assert cpu[2] < 1.5 * cpu[1], cpu
