@@ -5,9 +5,11 @@ Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``disp
 
 A checkpoint is exported as :class:`export.fast_graph.FastS2D` (the same function as the trained
 ``S2DDecoder``, reordered for onnxruntime: ~1.5x faster, see docs/performance.md) and checked against the
-torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--plain-graph`` exports the module as is.
+torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph plain`` exports the module as is,
+``--graph fused`` writes :mod:`export.fused_graph` (linear layer and up-samplings folded into the spiral
+convolutions: ~30 % of the FLOPs, a fifth of the kernels).
 
-    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--plain-graph]
+    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--graph fast]
 """
 
 from __future__ import annotations
@@ -18,16 +20,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.mesh_io import faces_hash, write_mesh
 
 from .fast_graph import FastS2D
-from .metadata import decoder_metadata
-from .onnx_export import export_onnx, max_abs_errors
+from .fused_graph import fuse, fused_model
+from .metadata import attach, decoder_metadata
+from .onnx_export import FORBIDDEN_OPS, export_onnx, max_abs_errors
 
 INPUTS = ("landmark_displacement",)
 OUTPUTS = ("displacement",)
 PARITY_MM = 1e-4
 FAST_OPTIONS: dict = {}  # FastS2D's defaults are the measured best (docs/performance.md)
+GRAPHS = ("plain", "fast", "fused")
 
 
 def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
@@ -38,6 +43,23 @@ def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vert
     meta = decoder_metadata(num_vertices, topology_hash, landmarks, training_data=training_data,
                             training_command=training_command)
     return export_onnx(module, example, path, INPUTS, OUTPUTS, meta)
+
+
+def export_fused_decoder(s2d: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
+                         landmarks: np.ndarray, training_data: str = "", training_command: str = "",
+                         sparse: str = "auto") -> Path:
+    """Write an ``S2DDecoder`` as the fused graph (:mod:`export.fused_graph`) with the decoder contract."""
+    import onnx
+
+    model = fused_model(fuse(s2d), sparse=sparse, num_landmarks=len(landmarks))
+    if {n.op_type for n in model.graph.node} & FORBIDDEN_OPS:
+        raise ValueError("the fused graph uses a forbidden op")
+    attach(model, decoder_metadata(num_vertices, topology_hash, landmarks, training_data=training_data,
+                                   training_command=training_command))
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        onnx.save_model(model, str(tmp))
+    return path
 
 
 def write_face(path: str | os.PathLike, neutral: np.ndarray, faces: np.ndarray) -> Path:
@@ -57,10 +79,16 @@ def check_parity(reference: torch.nn.Module, path: str | os.PathLike, num_landma
 
 
 def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.PathLike,
-                              face: str | os.PathLike | None = None, fast: bool = True) -> Path:
-    """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``), as the FastS2D graph
-    unless ``fast`` is False; the file is checked against the torch decoder either way."""
+                              face: str | os.PathLike | None = None, fast: bool = True,
+                              graph: str | None = None) -> Path:
+    """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``) as ``graph`` (one of
+    :data:`GRAPHS`; default the FastS2D graph, the plain module if ``fast`` is False); the file is checked
+    against the torch decoder either way."""
     from training.s2d.checkpoint import decoder_from_checkpoint, load_checkpoint
+
+    graph = graph or ("fast" if fast else "plain")
+    if graph not in GRAPHS:
+        raise ValueError(f"unknown decoder graph {graph!r}; use one of {', '.join(GRAPHS)}")
 
     ckpt = load_checkpoint(checkpoint)
     module = decoder_from_checkpoint(ckpt)
@@ -70,11 +98,12 @@ def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.Path
     if topo != faces_hash(faces, n):
         raise ValueError(f"checkpoint topology_hash {topo} does not match its faces ({faces_hash(faces, n)})")
     landmarks = np.asarray(ckpt["landmarks"], dtype=np.int64)
-    graph = FastS2D(module, **FAST_OPTIONS).eval() if fast else module
-    out = export_decoder(graph, path, num_vertices=n, topology_hash=topo,
-                         landmarks=landmarks,
-                         training_data=str(ckpt.get("data_source", "")),
-                         training_command=str(ckpt.get("train_command", "")))
+    info = {"num_vertices": n, "topology_hash": topo, "landmarks": landmarks,
+            "training_data": str(ckpt.get("data_source", "")), "training_command": str(ckpt.get("train_command", ""))}
+    if graph == "fused":
+        out = export_fused_decoder(module, path, **info)
+    else:
+        out = export_decoder(FastS2D(module, **FAST_OPTIONS).eval() if graph == "fast" else module, path, **info)
     check_parity(module, out, len(landmarks))
     if face is not None:
         write_face(face, np.asarray(ckpt["neutral"], dtype=np.float64), faces)
@@ -86,9 +115,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--face", type=Path, default=None, help="also write the template neutral here (.ply)")
-    ap.add_argument("--plain-graph", action="store_true", help="export S2DDecoder as is, not as FastS2D")
+    ap.add_argument("--graph", choices=GRAPHS, default="fast", help="plain S2DDecoder, FastS2D (default) or fused")
+    ap.add_argument("--plain-graph", action="store_true", help="the same as --graph plain")
     args = ap.parse_args(argv)
-    print(export_decoder_checkpoint(args.checkpoint, args.out, args.face, fast=not args.plain_graph))
+    print(export_decoder_checkpoint(args.checkpoint, args.out, args.face,
+                                    graph="plain" if args.plain_graph else args.graph))
 
 
 if __name__ == "__main__":

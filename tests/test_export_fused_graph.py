@@ -1,0 +1,114 @@
+"""The fused decoder graph (export.fused_graph): the same function as S2D-Dec (<= 1e-4 mm against the reference
+graph) with the first Linear and every up-sampling folded into the spiral convolutions, on a small decoder
+over the procedural face (5,094 vertices, untrained, so it builds and runs in seconds)."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+from facemotion_runtime.mesh_io import faces_hash
+
+from benchmarks.flops import decoder_flops_per_frame
+from export.export_decoder import PARITY_MM, check_parity, export_decoder, export_decoder_checkpoint
+from export.fused_graph import flops_per_frame, fuse, fused_model, reference_forward
+from export.onnx_export import FORBIDDEN_OPS
+from training.data.procedural.face_rig import make_rig
+from training.s2d.checkpoint import hierarchy_to_tensors, save_checkpoint
+from training.s2d.decoder import S2DDecoder
+from training.s2d.hierarchy import build_hierarchy
+
+CHANNELS = (128, 64, 32, 32, 16)  # the shipped architecture (its FLOP ratio is the one claimed)
+
+
+@pytest.fixture(scope="module")
+def face():
+    rig = make_rig()
+    return rig.neutral, rig.faces, np.asarray(rig.landmarks, np.int64)
+
+
+@pytest.fixture(scope="module")
+def hierarchy(face):
+    return build_hierarchy(face[0], face[1], cache=False)
+
+
+@pytest.fixture(scope="module")
+def decoder(hierarchy):
+    torch.manual_seed(0)
+    dec = S2DDecoder(hierarchy, channels=CHANNELS, in_scale=2.0, out_scale=3.0).eval()
+    with torch.no_grad():  # trained-like: non-zero biases everywhere
+        for p in dec.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    return dec
+
+
+def _x(batch: int, seed: int = 0) -> torch.Tensor:
+    return torch.randn(batch, 68, 3, generator=torch.Generator().manual_seed(seed)) * 3.0
+
+
+def _run(model: onnx.ModelProto, x: np.ndarray) -> np.ndarray:
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    sess = ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    return sess.run(None, {"landmark_displacement": x})[0]
+
+
+def test_folded_maths_is_the_decoder(decoder):
+    x = _x(3)
+    with torch.no_grad():
+        ref = decoder(x).double().numpy()
+    out = reference_forward(fuse(decoder), x.numpy())
+    assert out.shape == ref.shape == (3, 5094, 3)
+    assert np.abs(out - ref).max() <= 1e-4 and np.abs(ref).max() > 1.0  # not a trivially small output
+
+
+def test_folded_levels_are_the_up_sampled_spirals(decoder):
+    f = fuse(decoder)
+    s = decoder.convs[1].length
+    assert [lv.num_fine for lv in f.levels] == decoder.sizes[-2::-1]
+    for lv in f.levels:
+        nnz = np.count_nonzero(lv.values, axis=1)
+        assert nnz.max() <= 3 * s and 18 <= nnz.mean() <= 24  # ~21-22 merged terms per fine vertex
+        # every up-sampling row sums to 1, so a fine vertex's terms sum to the spiral length
+        np.testing.assert_allclose(lv.values.sum(1), s, atol=1e-5)
+        assert lv.rows.min() >= 0 and lv.rows.max() < s * lv.num_coarse
+
+
+@pytest.mark.parametrize("sparse", ["gather", "dense", "auto"])
+def test_fused_graph_matches_the_reference_graph(decoder, face, tmp_path, sparse):
+    ref_path = export_decoder(decoder, tmp_path / "ref.onnx", num_vertices=5094,
+                              topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
+    model = fused_model(fuse(decoder), sparse=sparse)
+    assert not {n.op_type for n in model.graph.node} & FORBIDDEN_OPS
+    for batch in (1, 4, 7):  # dynamic batch
+        x = _x(batch, seed=batch).numpy()
+        ref = _run(onnx.load(str(ref_path)), x)
+        assert np.abs(_run(model, x) - ref).max() <= PARITY_MM
+
+
+def test_fused_graph_has_a_third_of_the_flops_and_few_kernels(decoder, face, tmp_path):
+    ref_path = export_decoder(decoder, tmp_path / "ref.onnx", num_vertices=5094,
+                              topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
+    fused_path = tmp_path / "fused.onnx"
+    f = fuse(decoder)
+    onnx.save_model(fused_model(f, sparse="gather"), str(fused_path))
+    counted, ref = decoder_flops_per_frame(fused_path), decoder_flops_per_frame(ref_path)
+    assert counted["matmul"] == flops_per_frame(f, "gather")["matmul"]
+    assert counted["total"] < 0.45 * ref["total"]
+    assert len(onnx.load(str(fused_path)).graph.node) < 0.4 * len(onnx.load(str(ref_path)).graph.node)
+
+
+def test_export_checkpoint_as_fused_graph(decoder, hierarchy, face, tmp_path):
+    v, f, lm = face
+    ckpt = save_checkpoint(tmp_path / "best.pt", {
+        "config": decoder.config(), "hierarchy": hierarchy_to_tensors(hierarchy), "state_dict": decoder.state_dict(),
+        "faces": torch.from_numpy(f), "neutral": torch.from_numpy(v), "landmarks": torch.from_numpy(lm),
+        "num_vertices": len(v), "topology_hash": faces_hash(f, len(v))})
+    out = export_decoder_checkpoint(ckpt, tmp_path / "decoder.onnx", graph="fused")
+    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert meta["kind"] == '"decoder"' and meta["num_vertices"] == "5094"
+    assert check_parity(decoder, out, 68) <= PARITY_MM
+    with pytest.raises(ValueError, match="unknown decoder graph"):
+        export_decoder_checkpoint(ckpt, tmp_path / "x.onnx", graph="sparse")
