@@ -2,12 +2,17 @@
 
     python -m benchmarks.children cold --models DIR --threads 1
     python -m benchmarks.children rss --models DIR --threads 1 --frames 600 --mode stream|memory|load
+    python -m benchmarks.children transition --models DIR --threads 2 [--repeats 20] [--legacy-pools]
 
 Only the standard library is imported before the clock starts, so ``cold`` times ``import
 facemotion_runtime`` + ``FaceMotion.load()`` + the first ``generate`` of one 30-frame transition.
 ``rss`` reports the peak resident set (``VmHWM``, MB; see :func:`_maxrss_mb`) after generating ``frames`` frames: ``memory``
 builds the whole :class:`Sequence` (``generate``), ``stream`` writes a ``.glb`` chunk by chunk
 (``generate_to``), ``load`` only loads the models and runs the sessions once (the floor).
+``transition`` times ``generate`` of one 30-frame transition in a process of its own (no other session's
+spinning workers beside it): wall and CPU ms per call (medians), with an untimed pause between calls longer
+than onnxruntime's spin time; ``--legacy-pools`` gives both sessions ``threads`` intra-op threads and
+decodes the chunks one after the other (the runtime before issue 13), for the side-by-side comparison.
 """
 
 from __future__ import annotations
@@ -78,16 +83,47 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
     return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb()}
 
 
+def transition(models: str, threads: int, repeats: int, legacy_pools: bool = False, pause_s: float = 0.05) -> dict:
+    import numpy as np
+    from facemotion_runtime import FaceMotion
+
+    fm = FaceMotion.load(models, threads=threads)
+    if legacy_pools:
+        from facemotion_runtime.session import OnnxModel
+
+        b = fm.bundle
+        b.generator = OnnxModel(b.generator.path, None, threads, None)
+        b.decoder = OnnxModel(b.decoder.path, None, threads, None, workers=1)
+    labels = fm.labels[:2]
+    for _ in range(2):
+        fm.generate(labels, seed=0)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        time.sleep(pause_s)  # > onnxruntime's spin time: each call starts from idle workers
+        c0, t0 = time.process_time(), time.perf_counter()
+        fm.generate(labels, seed=0)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats,
+            "median_ms": float(np.median(wall)), "p10_ms": float(np.percentile(wall, 10)),
+            "p90_ms": float(np.percentile(wall, 90)), "cpu_ms": float(np.median(cpu)), "maxrss_mb": _maxrss_mb()}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("what", choices=["cold", "rss"])
+    ap.add_argument("what", choices=["cold", "rss", "transition"])
     ap.add_argument("--models", required=True)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
     ap.add_argument("--chunk", type=int, default=None, help="frames per decoder run (FaceMotion.decode_chunk)")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--legacy-pools", action="store_true", help="intra-op pools in both sessions (before issue 13)")
     a = ap.parse_args(argv)
-    out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
+    if a.what == "transition":
+        out = transition(a.models, a.threads, a.repeats, a.legacy_pools)
+    else:
+        out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))
 
 

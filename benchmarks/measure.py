@@ -42,17 +42,19 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
 
 def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: int = 2,
                 variants: bool = True) -> dict:
-    """One 30-frame transition: API (shipped path), torch eager and (``variants``) the bare onnxruntime
-    stages and the FastS2D decoder graph; per thread count."""
+    """One 30-frame transition: API (shipped path), torch eager and (``variants``, 1 thread only: their
+    sessions own intra-op pools whose spinning workers would steal from the others beside them) the bare
+    onnxruntime stages and the FastS2D decoder graph; per thread count. Interleaved in this process: the
+    isolated per-process timings are :mod:`benchmarks.isolated`'s."""
     out: dict = {}
     for t in thread_counts:
         with thread_limit(t):
             fns = {"api": ApiTransition(setup.models_dir, t),
                    "torch_eager": TorchTransition(setup.generator.torch_module, setup.decoder.torch_module,
                                                   setup.face)}
-            if variants:
+            if variants and t == 1:
                 fns["ort_stages"] = OrtTransition(setup.generator.onnx_path, setup.decoder.onnx_path, setup.face, t)
-            if variants and setup.fast_decoder is not None:
+            if variants and t == 1 and setup.fast_decoder is not None:
                 fns["ort_stages_fast_decoder"] = OrtTransition(setup.generator.onnx_path, setup.fast_decoder,
                                                                setup.face, t)
             res = interleaved_ms(fns, repeats, warmup)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .report_threads import floors_section, peers_section, threads_section
+
 
 def _f(x, nd: int = 1) -> str:
     return "n/a" if x is None else f"{x:,.{nd}f}"
@@ -160,6 +162,7 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
     if w.get("wheel_mb") is not None:
         L += [f"Wheel: `{w['name']}` {_f(w['wheel_mb'], 2)} MB; largest members: " +
               ", ".join(f"`{x['file']}` {_f(x['compressed_mb'], 2)} MB" for x in w["largest_members"][:3]) + ".", ""]
+    L += threads_section(r) + floors_section(r) + peers_section(r)
     L += _analysis(r)
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text("\n".join(L) + "\n")

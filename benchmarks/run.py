@@ -17,11 +17,15 @@ import time
 from pathlib import Path
 
 from .bench_models import REPO, setups
+from .faces_fused import fused_bundle, fused_decoder_onnx, is_procedural, procedural_setup, trained_ict_setup
+from .floors import copy_gbps, decoder_bytes_per_frame
 from .machine import machine_info
+from .peers import decode_peers, torch_compile
 from .sgemm_peak import sgemm_gflops
 
-GOALS = {"transition_ms_1_thread": 20.0, "speedup_vs_torch": 3.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
-         "wheel_mb": 10.0, "rss_growth_mb_stream": 10.0}
+GOALS = {"transition_ms_1_thread": 15.0, "transition_ms_default": 10.0, "ict_transition_ms_1_thread": 50.0,
+         "threads_speedup": 1.5, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
+         "peak_rss_stream_3000_mb": 200.0, "wheel_mb": 20.0, "rss_growth_mb_stream": 10.0}
 
 
 def _goals(r: dict) -> dict:
@@ -30,9 +34,20 @@ def _goals(r: dict) -> dict:
     def check(name: str, value, ok: bool | None) -> None:
         g[name] = {"goal": GOALS[name], "value": value, "met": ok}
 
-    check("transition_ms_1_thread", r["transition_ms"]["1"], r["transition_ms"]["1"] < GOALS["transition_ms_1_thread"])
+    by_face = r["transition_ms_by_face"]
+    proc = by_face.get("procedural") or by_face["bundled"]
+    check("transition_ms_1_thread", proc["1"], proc["1"] <= GOALS["transition_ms_1_thread"])
+    d = proc["default"]
+    check("transition_ms_default", d, None if d is None else d <= GOALS["transition_ms_default"])
+    if "ict" in by_face:
+        check("ict_transition_ms_1_thread", by_face["ict"]["1"], by_face["ict"]["1"] <= GOALS["ict_transition_ms_1_thread"])
+    sp = r["threads_speedup"]
+    check("threads_speedup", sp, sp >= GOALS["threads_speedup"])
     s = r["speedup_vs_torch"]["1"]
     check("speedup_vs_torch", s, s >= GOALS["speedup_vs_torch"])
+    st = r.get("peak_rss_stream_3000_mb")
+    if st is not None:
+        check("peak_rss_stream_3000_mb", st, st < GOALS["peak_rss_stream_3000_mb"])
     check("cold_start_s", r["cold_start_s"], r["cold_start_s"] < GOALS["cold_start_s"])
     check("peak_rss_mb", r["peak_rss_mb"], r["peak_rss_mb"] < GOALS["peak_rss_mb"])
     w = r["wheel_mb"]
@@ -44,6 +59,67 @@ def _goals(r: dict) -> dict:
 
 def _stage(msg: str, t0: float) -> None:
     print(f"[{time.time() - t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+
+
+def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, copy_gbps_peak: float,
+                         t_start: float) -> dict:
+    """Per face: isolated transitions (shipped and fused graph, threads 1..CPUs), the decode peers, and the
+    FLOP and byte floors of both graphs (see :mod:`benchmarks.floors`)."""
+    from facemotion_runtime.api import DECODE_CHUNK
+    from facemotion_runtime.threads import default_threads
+
+    from .flops import decoder_flops_per_frame
+    from .isolated import isolated_transitions, speedups
+
+    cpus = default_threads()
+    counts = [1] if quick else list(range(1, cpus + 1))
+    out: dict = {"isolated": {}, "peers": {}, "floors": {}, "default_threads": cpus}
+    seen: dict = {}
+    for role, st in roles.items():
+        name = st.face.name
+        if name in seen:
+            continue
+        seen[name] = role
+        fused = fused_decoder_onnx(st)
+        bundles = {"shipped": st.models_dir} | ({"fused": fused_bundle(st, fused)} if fused else {})
+        _stage(f"isolated transitions: {name}", t_start)
+        out["isolated"][name] = isolated_transitions(bundles, counts, reps, legacy=st.models_dir if st is main else None)
+        _stage(f"decode peers: {name}", t_start)
+        graphs = {"shipped": st.models_dir / "decoder.onnx", "plain": st.decoder.onnx_path}
+        graphs |= ({"fast": st.fast_decoder} if st.fast_decoder else {}) | ({"fused": fused} if fused else {})
+        out["peers"][name] = decode_peers(st, graphs, reps, DECODE_CHUNK)
+        fl = {}
+        for g, path in graphs.items():
+            flops = decoder_flops_per_frame(path)["total"]
+            moved = decoder_bytes_per_frame(path, DECODE_CHUNK)["total"]
+            ms = out["peers"][name][f"onnx_{g}_graph"] / 30.0  # measured decoder ms per frame, 1 thread
+            fl[g] = {"flops_per_frame": flops, "bytes_per_frame": moved, "measured_ms_per_frame": ms,
+                     "sgemm_floor_ms_per_frame": flops / (peak["1"] * 1e9) * 1e3,
+                     "bandwidth_floor_ms_per_frame": moved / (copy_gbps_peak * 1e9) * 1e3}
+            fl[g]["sgemm_floor_fraction"] = fl[g]["sgemm_floor_ms_per_frame"] / ms
+            fl[g]["bandwidth_floor_fraction"] = fl[g]["bandwidth_floor_ms_per_frame"] / ms
+        out["floors"][name] = fl
+    if not quick:
+        import tempfile
+
+        _stage("torch.compile", t_start)
+        with tempfile.TemporaryDirectory() as tmp:
+            out["torch_compile"] = torch_compile(main.decoder.torch_module, Path(tmp))
+    by_face = {}
+    for role, st in roles.items():
+        iso = out["isolated"][st.face.name]
+        best = min((g for g in iso if g != "legacy_pools"), key=lambda g: iso[g]["1"]["median_ms"])
+        by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, "graph": "shipped",
+                         "1": iso["shipped"]["1"]["median_ms"], "default": iso["shipped"][str(cpus)]["median_ms"]
+                         if str(cpus) in iso["shipped"] else None, "fastest_graph": best,
+                         "fastest_1": iso[best]["1"]["median_ms"]}
+    out["transition_ms_by_face"] = by_face
+    out["threads_speedup_by_graph"] = {k: speedups(v) for k, v in out["isolated"].items()}
+    ship = out["isolated"][main.face.name]["shipped"]
+    out["threads_speedup"] = ship["1"]["median_ms"] / ship[str(max(counts))]["median_ms"]
+    out["bandwidth_floor_fraction"] = {g: v["bandwidth_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
+    out["sgemm_floor_fraction"] = {g: v["sgemm_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
+    return out
 
 
 def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = None) -> dict:
@@ -58,11 +134,23 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
                     for t in thread_counts}
     peak = {k: v["peak_gflops"] for k, v in res["sgemm"].items()}
     res["sgemm_peak_gflops"] = peak
+    res["copy_bandwidth"] = copy_gbps(64 if quick else 256, 3 if quick else 7)
     _stage("faces and models", t_start)
     faces = setups(include_subdivided=not quick, include_ict=not quick)
+    roles = {"bundled": faces[0]}
+    if is_procedural(faces[0]):
+        roles["procedural"] = faces[0]
+    elif not quick:
+        faces.append(procedural_setup(faces[0].models_dir / "generator.onnx", faces[0].generator))
+        roles["procedural"] = faces[-1]
+    for i, st in enumerate(faces):
+        if st.face.name == "ict":
+            faces[i] = roles["ict"] = trained_ict_setup(st)
     res["faces"] = [{"name": s.face.name, "vertices": s.face.num_vertices, "models_dir": str(s.models_dir),
                      "note": s.note} for s in faces]
+    res["face_roles"] = {role: st.face.name for role, st in roles.items()}
     main = faces[0]
+    res.update(_isolated_and_floors(roles, main, quick, reps, peak, res["copy_bandwidth"]["peak_gbps"], t_start))
     # >= 20 runs on the bundled and the ICT face; the subdivided face (vertex scaling only) gets 5
     _stage("30-frame transitions", t_start)
     res["transition"] = {s.face.name: measure.transitions(s, thread_counts, reps if s.face.num_vertices < 20000 else 5,
@@ -70,11 +158,12 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
                                                           variants=s is faces[0])
                          for s in faces}
     tr = res["transition"][main.face.name]
-    res["transition_ms"] = {t: tr[t]["api"]["median_ms"] for t in tr}
+    iso = res["isolated"][main.face.name]["shipped"]  # the API, one process per thread count
+    res["transition_ms"] = {t: iso[t]["median_ms"] for t in tr if t in iso}
     res["torch_eager_ms"] = {t: tr[t]["torch_eager"]["median_ms"] for t in tr}
-    res["ort_stages_ms"] = {t: tr[t]["ort_stages"]["median_ms"] for t in tr}
-    res["speedup_vs_torch"] = {t: tr[t]["speedup_vs_torch"] for t in tr}
-    res["frames_per_s"] = {t: tr[t]["api"]["frames_per_s"] for t in tr}
+    res["ort_stages_ms"] = {t: tr[t]["ort_stages"]["median_ms"] for t in tr if "ort_stages" in tr[t]}
+    res["speedup_vs_torch"] = {t: res["torch_eager_ms"][t] / res["transition_ms"][t] for t in res["transition_ms"]}
+    res["frames_per_s"] = {t: 30e3 / v for t, v in res["transition_ms"].items()}
     batches = [1, 8, 30] if quick else [1, 8, 30, 64, 128]
     _stage("decoder throughput", t_start)
     res["decoder"] = {s.face.name: measure.decoder_throughput(s, thread_counts, batches if s.face.num_vertices < 20000
@@ -98,7 +187,7 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     _stage("cold start", t_start)
     res["cold_start"] = measure.cold_start(main.models_dir, 1 if quick else 7)
     res["cold_start_s"] = res["cold_start"]["median"]["cold_start_s"]
-    frames = [30, 59] if quick else [30, 150, 600, 1200]
+    frames = [30, 59] if quick else [30, 150, 610, 1200]
     _stage("peak RSS", t_start)
     res["rss"] = measure.peak_rss(main.models_dir, frames, with_load=not quick)
     mem = {r["frames"]: r["maxrss_mb"] for r in res["rss"]["memory"]}
@@ -111,6 +200,10 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     lengths = sorted(stream)
     res["rss_growth_mb_stream"] = stream[lengths[-1]] - stream[lengths[1]]
     res["rss_growth_frames"] = [lengths[1], lengths[-1]]
+    if not quick:  # goal 5: streaming 3,000 frames (104 transitions, 3,017 frames) to a .glb
+        res["rss_stream_3000"] = measure._child(["rss", "--models", str(main.models_dir), "--threads", "1",
+                                                 "--mode", "stream", "--frames", "3000"])
+        res["peak_rss_stream_3000_mb"] = res["rss_stream_3000"]["maxrss_mb"]
     _stage("RSS by chunk", t_start)
     res["rss_by_chunk"] = measure.rss_by_chunk(main.models_dir, 59 if quick else 600, [4] if quick else [1, 4, 8, 64])
     _stage("wheel", t_start)
@@ -141,8 +234,9 @@ def main(argv: list[str] | None = None) -> None:
 
         docs = REPO / "docs" if args.out is None else out
         write_report(res, docs / "performance.md", docs / "img")
-    print(json.dumps({k: res[k] for k in ("transition_ms", "torch_eager_ms", "speedup_vs_torch", "decoder_gflops",
-                                           "sgemm_peak_gflops", "cold_start_s", "peak_rss_mb", "wheel_mb")}, indent=1))
+    print(json.dumps({k: res[k] for k in ("transition_ms", "transition_ms_by_face", "threads_speedup", "torch_eager_ms",
+                                           "speedup_vs_torch", "bandwidth_floor_fraction", "sgemm_peak_gflops",
+                                           "cold_start_s", "peak_rss_mb", "wheel_mb")}, indent=1))
     print(f"results: {out / 'performance.json'} ({res['elapsed_s']:.0f} s)")
 
 

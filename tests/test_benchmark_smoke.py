@@ -41,5 +41,17 @@ def test_quick_benchmark_writes_complete_results(tmp_path):
     assert 0 < r["cold_start_s"] < 60 and r["cold_start"]["first"]["frames"] == 30
     assert 30 < r["peak_rss_mb"] < 10_000
     assert [x["frames"] for x in r["rss"]["stream"]] == [30, 59]
-    assert r["wheel_mb"] is None and set(r["goals"]) >= {"transition_ms_1_thread", "cold_start_s"}
+    assert r["wheel_mb"] is None and set(r["goals"]) >= {"transition_ms_1_thread", "cold_start_s", "threads_speedup"}
+    # issue 13: isolated per-process transitions, per-face times, both floors, the speed references
+    main = r["faces"][0]["name"]
+    iso = r["isolated"][main]
+    assert set(iso) >= {"shipped", "legacy_pools"} and iso["shipped"]["1"]["cpu_ms"] > 0
+    assert r["threads_speedup"] == pytest.approx(1.0)  # --threads 1: the default is measured against itself
+    assert r["transition_ms_by_face"]["bundled"]["1"] == iso["shipped"]["1"]["median_ms"]
+    for g, f in r["bandwidth_floor_fraction"].items():
+        assert 0 < f < 1.5 and 0 < r["sgemm_floor_fraction"][g] < 1.5, g
+    fl = r["floors"][main]["shipped"]
+    assert fl["bytes_per_frame"] > 4 * 3 * r["faces"][0]["vertices"]  # at least the output is written
+    peers = r["peers"][main]
+    assert 0 < peers["rig_52_blendshapes"] < peers["linear_decoder"] < peers["onnx_shipped_graph"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["performance.json"]

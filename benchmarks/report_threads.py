@@ -1,0 +1,101 @@
+"""The sections of ``docs/performance.md`` on threads, the decoder's floors and the speed references
+(issue 13), from the results dict of :func:`benchmarks.run.run`: every number comes from it."""
+
+from __future__ import annotations
+
+
+def _f(x, nd: int = 1) -> str:
+    return "n/a" if x is None else f"{x:,.{nd}f}"
+
+
+def threads_section(r: dict) -> list[str]:
+    cpus = r["default_threads"]
+    L = ["## Threads", "",
+         "Each row is one process of its own (`python -m benchmarks.children transition`), run one after the "
+         "other: `FaceMotion.generate` of one 30-frame transition, median wall ms (CPU ms of the process in "
+         "brackets) over the repeats, with a pause longer than onnxruntime's spin time before each timed call. "
+         "`shipped` = the models folder as shipped, `fused` = the same weights with the decoder as "
+         "`export.fused_graph`, `legacy_pools` = the shipped folder with the sessions as they were before issue 13 "
+         f"(generator and decoder each with an intra-op pool of `threads` workers, decoder runs one after the other). "
+         f"The default thread count here is {cpus} (the CPUs this process may use).", "",
+         "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
+         "|---|---|" + "---|" * cpus]
+    for face, graphs in r["isolated"].items():
+        for g, rows in graphs.items():
+            cells = [f"{_f(rows[str(t)]['median_ms'])} ({_f(rows[str(t)]['cpu_ms'])})" if str(t) in rows else "n/a"
+                     for t in range(1, cpus + 1)]
+            L.append(f"| {face} | {g} | " + " | ".join(cells) + " |")
+    sp = r["threads_speedup_by_graph"]
+    L += ["", f"`threads_speedup` (bundled face, shipped graph, {cpus} threads vs 1): **{_f(r['threads_speedup'], 2)}x**; "
+          "per graph and thread count: " + "; ".join(
+              f"{face}/{g}: " + ", ".join(f"{t}: {_f(v, 2)}x" for t, v in rows.items())
+              for face, graphs in sp.items() for g, rows in graphs.items()) + ".", "",
+          "**What the defaults do, and why.** `FaceMotion.load(threads=N)` (default: the CPUs this process may "
+          "use) sets how many decoder runs go at once: frames are decoded in chunks of "
+          f"{r.get('api_decode_chunk', 4)}, up to N chunks at the same time, each on a single-threaded onnxruntime "
+          "session (the runs release the GIL); the generator's one short run per call uses the caller's thread. "
+          "No session owns an intra-op pool, so no worker spins after a run and steals the core the next stage "
+          "needs (the `legacy_pools` rows: with an intra-op pool in each session the CPU time grows by the "
+          "spinning, and the wall time with it where the cores are shared). A chunk's result does not depend on "
+          "how many run beside it, so the output is bit-identical for every thread count "
+          "(`tests/test_runtime_threads.py`). On a 16-core machine the defaults give 16 workers: a 30-frame "
+          "transition has only 8 chunks of 4, so at most 8 cores work on it (the rest stay idle, they do not "
+          "spin), and a long sequence's 64-frame output chunks (16 decoder runs each) use all 16. Intra-op "
+          "threads would not do better there: the decoder's kernels are tens of microseconds long (see the "
+          "profile below), so 16 threads per kernel mostly synchronise; concurrency over chunks, or over "
+          "requests (one `FaceMotion` serves several threads), is what scales.", ""]
+    return L
+
+
+def floors_section(r: dict) -> list[str]:
+    bw = r["copy_bandwidth"]
+    L = ["## The decoder against the machine's floors", "",
+         f"Floors measured in this run: sgemm peak {_f(r['sgemm_peak_gflops']['1'])} GFLOP/s on 1 thread; copy "
+         f"bandwidth {_f(bw['peak_gbps'], 2)} GB/s (best of `np.copyto` of {bw['megabytes']} MB, read + write; "
+         f"median {_f(bw['median_gbps'], 2)}). FLOPs per frame are counted from each graph "
+         "(`benchmarks.flops`); bytes per frame are every node's inputs read and outputs written at "
+         f"{r.get('api_decode_chunk', 4)} frames per run (`benchmarks.floors`). Measured = the decoder alone, "
+         "30 frames in runs of the API's chunk, 1 thread. A fraction of 1 would be the decoder running at the "
+         "sgemm peak on its FLOPs, or at the copy bandwidth on its bytes.", "",
+         "| face | graph | MFLOP / frame | MB / frame | measured ms / frame | sgemm floor ms | fraction | "
+         "bandwidth floor ms | fraction |", "|---|---|---|---|---|---|---|---|---|"]
+    for face, graphs in r["floors"].items():
+        for g, v in graphs.items():
+            L.append(f"| {face} | {g} | {_f(v['flops_per_frame'] / 1e6)} | {_f(v['bytes_per_frame'] / 1e6)} | "
+                     f"{_f(v['measured_ms_per_frame'], 3)} | {_f(v['sgemm_floor_ms_per_frame'], 3)} | "
+                     f"{_f(v['sgemm_floor_fraction'], 3)} | {_f(v['bandwidth_floor_ms_per_frame'], 3)} | "
+                     f"{_f(v['bandwidth_floor_fraction'], 3)} |")
+    return L + [""]
+
+
+def peers_section(r: dict) -> list[str]:
+    L = ["## Speed references: one 30-frame decode, 1 thread", "",
+         "Same run, interleaved calls, median ms (`benchmarks.peers`): the shipped decoder file and, on the torch "
+         "module's weights, its plain export (the reference graph), FastS2D and the fused graph on onnxruntime "
+         "(runs of the API's chunk), torch eager on the same weights (30 frames in one call), "
+         "and what an expression rig would cost instead: a linear decoder (204 -> 3N GEMM) and a 52-blendshape "
+         "rig evaluation (weights x blendshapes + neutral).", "",
+         "| face | onnx shipped file | onnx plain | onnx FastS2D | onnx fused | torch eager | torch eager / fused | "
+         "linear decoder | 52-blendshape rig |", "|---|---|---|---|---|---|---|---|---|"]
+    for face, p in r["peers"].items():
+        L.append(f"| {face} | {_f(p['onnx_shipped_graph'], 2)} | {_f(p.get('onnx_plain_graph'), 2)} | "
+                 f"{_f(p.get('onnx_fast_graph'), 2)} | {_f(p.get('onnx_fused_graph'), 2)} | "
+                 f"{_f(p['torch_eager'], 2)} | {_f(p.get('torch_eager_over_fused_graph'), 2)}x | "
+                 f"{_f(p['linear_decoder'], 2)} | {_f(p['rig_52_blendshapes'], 2)} |")
+    tc = r.get("torch_compile")
+    if tc:
+        L += ["", ("`torch.compile` (inductor, CPU, 1 thread, bundled decoder, 30 frames in one call): works on this "
+                   f"machine; compile + first call {_f(tc['compile_s'])} s, then {_f(tc['compiled_ms'], 2)} ms per call "
+                   f"against {_f(tc['eager_ms'], 2)} ms eager in the same child process (max difference "
+                   f"{tc['max_abs_mm']:.1e} mm).") if tc.get("works") else
+              f"`torch.compile` does not work on this machine: {tc['error']}"]
+    by = r["transition_ms_by_face"]
+    L += ["", "30-frame transition (API, isolated process) per face: " + "; ".join(
+        f"**{role}** ({v['face']}, {v['vertices']:,} vertices) {_f(v['1'])} ms on 1 thread, {_f(v['default'])} ms "
+        f"with the defaults (fastest graph on 1 thread: {v['fastest_graph']}, {_f(v['fastest_1'])} ms)"
+        for role, v in by.items()) + "."]
+    st = r.get("rss_stream_3000")
+    if st:
+        L += ["", f"Streaming {st['frames']:,} frames to a `.glb` (`generate_to`, fresh process, 1 thread): peak RSS "
+              f"{_f(st['maxrss_mb'])} MB, {_f(st['seconds'])} s, {_f(st['glb_mb'])} MB file."]
+    return L + [""]
