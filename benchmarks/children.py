@@ -83,11 +83,13 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
     return {"frames": n, "mode": mode, "seconds": time.perf_counter() - t0, "maxrss_mb": _maxrss_mb()}
 
 
-def transition(models: str, threads: int, repeats: int, legacy_pools: bool = False, pause_s: float = 0.05) -> dict:
+def transition(models: str, threads: int, repeats: int, legacy_pools: bool = False, pause_s: float = 0.05,
+               decoder: str | None = None) -> dict:
     import numpy as np
     from facemotion_runtime import FaceMotion
 
-    fm = FaceMotion.load(models, threads=threads)
+    # ``decoder``: a decoder kind of bundles that declare several (s2d, linear, rig)
+    fm = FaceMotion.load(models, threads=threads, **({"decoder": decoder} if decoder else {}))
     if legacy_pools:
         from facemotion_runtime.session import OnnxModel
 
@@ -104,7 +106,7 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
         fm.generate(labels, seed=0)
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
-    return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats,
+    return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats, "decoder": decoder,
             "median_ms": float(np.median(wall)), "p10_ms": float(np.percentile(wall, 10)),
             "p90_ms": float(np.percentile(wall, 90)), "cpu_ms": float(np.median(cpu)), "maxrss_mb": _maxrss_mb()}
 
@@ -119,9 +121,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--chunk", type=int, default=None, help="frames per decoder run (FaceMotion.decode_chunk)")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--legacy-pools", action="store_true", help="intra-op pools in both sessions (before issue 13)")
+    ap.add_argument("--decoder", default=None, help="decoder kind (bundles with several kinds)")
     a = ap.parse_args(argv)
     if a.what == "transition":
-        out = transition(a.models, a.threads, a.repeats, a.legacy_pools)
+        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, decoder=a.decoder)
     else:
         out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))

@@ -1,7 +1,9 @@
 """The machine's two floors for the decoder, measured in the same run as the model timings.
 
-* **copy bandwidth**: ``np.copyto`` of a float32 array far larger than the caches (256 MB), best of a few
-  runs, counted as bytes read + bytes written (GB/s);
+* **copy bandwidth**: ``np.copyto`` of a float32 array, best of a few runs, counted as bytes read + bytes
+  written (GB/s), at two sizes: far larger than the caches (``dram``, 256 MB) and the size of a decoder run's
+  working set (``cache``, 4 MB: a run of a few frames moves a few MB, so its tensors live in the caches). The
+  bandwidth floor uses the ``cache`` figure (the smaller floor);
 * **bytes a graph must move**: for every node of an ONNX graph, the bytes of its inputs (activations and
   initializers) and outputs, from one onnxruntime run at ``batch`` frames with every node output exposed
   (:func:`benchmarks.flops._exposed_run`), divided by ``batch``: each tensor read once and written once
@@ -19,9 +21,9 @@ import numpy as np
 from .flops import _exposed_run
 
 
-def copy_gbps(megabytes: int = 256, repeats: int = 5) -> dict:
+def copy_gbps(megabytes: float = 256, repeats: int = 5) -> dict:
     """Best and median copy bandwidth (read + write, GB/s) of a ``megabytes`` float32 array."""
-    n = megabytes * (1 << 20) // 4
+    n = int(megabytes * (1 << 20)) // 4
     src = np.ones(n, np.float32)
     dst = np.empty_like(src)
     np.copyto(dst, src)  # touch the pages

@@ -12,9 +12,24 @@ from pathlib import Path
 from .measure import _child
 
 
-def transition_child(models: Path, threads: int, repeats: int, legacy_pools: bool = False) -> dict:
+def transition_child(models: Path, threads: int, repeats: int, legacy_pools: bool = False,
+                     decoder: str | None = None) -> dict:
     args = ["transition", "--models", str(models), "--threads", str(threads), "--repeats", str(repeats)]
-    return _child(args + (["--legacy-pools"] if legacy_pools else []))
+    return _child(args + (["--legacy-pools"] if legacy_pools else []) + (["--decoder", decoder] if decoder else []))
+
+
+def decoder_kinds(models: Path) -> list[str]:
+    """The decoder kinds a models folder's manifest declares (``decoders.kinds``; none for one-decoder bundles)."""
+    import json
+
+    spec = json.loads((models / "manifest.json").read_text()).get("decoders") or {}
+    return sorted(spec.get("kinds") or [])
+
+
+def kind_transitions(models: Path, thread_counts: list[int], repeats: int) -> dict:
+    """``{kind: {threads: child result}}`` for every decoder kind the bundle declares."""
+    return {k: {str(t): transition_child(models, t, repeats, decoder=k) for t in thread_counts}
+            for k in decoder_kinds(models)}
 
 
 def isolated_transitions(bundles: dict[str, Path], thread_counts: list[int], repeats: int,

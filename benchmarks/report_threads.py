@@ -48,11 +48,13 @@ def threads_section(r: dict) -> list[str]:
 
 
 def floors_section(r: dict) -> list[str]:
-    bw = r["copy_bandwidth"]
+    bw, dram = r["copy_bandwidth"]["cache"], r["copy_bandwidth"]["dram"]
     L = ["## The decoder against the machine's floors", "",
          f"Floors measured in this run: sgemm peak {_f(r['sgemm_peak_gflops']['1'])} GFLOP/s on 1 thread; copy "
-         f"bandwidth {_f(bw['peak_gbps'], 2)} GB/s (best of `np.copyto` of {bw['megabytes']} MB, read + write; "
-         f"median {_f(bw['median_gbps'], 2)}). FLOPs per frame are counted from each graph "
+         f"bandwidth {_f(bw['peak_gbps'], 1)} GB/s in the caches (best of `np.copyto` of {bw['megabytes']} MB, "
+         f"read + write; median {_f(bw['median_gbps'], 1)}), {_f(dram['peak_gbps'], 1)} GB/s from memory "
+         f"({dram['megabytes']} MB); the floor uses the cache figure, since a decoder run of a few frames works "
+         "in the caches. FLOPs per frame are counted from each graph "
          "(`benchmarks.flops`); bytes per frame are every node's inputs read and outputs written at "
          f"{r.get('api_decode_chunk', 4)} frames per run (`benchmarks.floors`). Measured = the decoder alone, "
          "30 frames in runs of the API's chunk, 1 thread. A fraction of 1 would be the decoder running at the "
@@ -94,6 +96,11 @@ def peers_section(r: dict) -> list[str]:
         f"**{role}** ({v['face']}, {v['vertices']:,} vertices) {_f(v['1'])} ms on 1 thread, {_f(v['default'])} ms "
         f"with the defaults (fastest graph on 1 thread: {v['fastest_graph']}, {_f(v['fastest_1'])} ms)"
         for role, v in by.items()) + "."]
+    kinds = r.get("decoder_kinds")
+    if kinds:
+        L += ["", "The bundle's decoder kinds (`FaceMotion.load(decoder=...)`), 30-frame transition, isolated process: " +
+              "; ".join(f"**{k}** " + ", ".join(f"{_f(v['median_ms'])} ms on {t} thread(s)" for t, v in rows.items())
+                        for k, rows in kinds.items()) + "."]
     st = r.get("rss_stream_3000")
     if st:
         L += ["", f"Streaming {st['frames']:,} frames to a `.glb` (`generate_to`, fresh process, 1 thread): peak RSS "

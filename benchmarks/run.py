@@ -69,7 +69,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     from facemotion_runtime.threads import default_threads
 
     from .flops import decoder_flops_per_frame
-    from .isolated import isolated_transitions, speedups
+    from .isolated import decoder_kinds, isolated_transitions, kind_transitions, speedups
 
     cpus = default_threads()
     counts = [1] if quick else list(range(1, cpus + 1))
@@ -84,6 +84,8 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         bundles = {"shipped": st.models_dir} | ({"fused": fused_bundle(st, fused)} if fused else {})
         _stage(f"isolated transitions: {name}", t_start)
         out["isolated"][name] = isolated_transitions(bundles, counts, reps, legacy=st.models_dir if st is main else None)
+        if st is main and decoder_kinds(st.models_dir):  # a bundle with several decoder kinds: each one's time
+            out["decoder_kinds"] = kind_transitions(st.models_dir, sorted({1, cpus}), reps)
         _stage(f"decode peers: {name}", t_start)
         graphs = {"shipped": st.models_dir / "decoder.onnx", "plain": st.decoder.onnx_path}
         graphs |= ({"fast": st.fast_decoder} if st.fast_decoder else {}) | ({"fused": fused} if fused else {})
@@ -134,7 +136,8 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
                     for t in thread_counts}
     peak = {k: v["peak_gflops"] for k, v in res["sgemm"].items()}
     res["sgemm_peak_gflops"] = peak
-    res["copy_bandwidth"] = copy_gbps(64 if quick else 256, 3 if quick else 7)
+    res["copy_bandwidth"] = {"dram": copy_gbps(64 if quick else 256, 3 if quick else 7),
+                             "cache": copy_gbps(4, 20 if quick else 200)}
     _stage("faces and models", t_start)
     faces = setups(include_subdivided=not quick, include_ict=not quick)
     roles = {"bundled": faces[0]}
@@ -150,7 +153,7 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
                      "note": s.note} for s in faces]
     res["face_roles"] = {role: st.face.name for role, st in roles.items()}
     main = faces[0]
-    res.update(_isolated_and_floors(roles, main, quick, reps, peak, res["copy_bandwidth"]["peak_gbps"], t_start))
+    res.update(_isolated_and_floors(roles, main, quick, reps, peak, res["copy_bandwidth"]["cache"]["peak_gbps"], t_start))
     # >= 20 runs on the bundled and the ICT face; the subdivided face (vertex scaling only) gets 5
     _stage("30-frame transitions", t_start)
     res["transition"] = {s.face.name: measure.transitions(s, thread_counts, reps if s.face.num_vertices < 20000 else 5,
