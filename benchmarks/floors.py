@@ -54,6 +54,14 @@ def onnx_bytes(path: str | os.PathLike, feeds: dict[str, np.ndarray]) -> dict[st
     return {"read": read, "written": written, "total": read + written}
 
 
+def graph_decode_chunk(path: str | os.PathLike, default: int) -> int:
+    """The frames per run a decoder file declares (``decode_chunk`` metadata, as the runtime reads it), else ``default``."""
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+    return int(meta["decode_chunk"]) if meta.get("decode_chunk") else default
+
+
 def decoder_bytes_per_frame(path: str | os.PathLike, batch: int = 4, num_landmarks: int = 68) -> dict[str, float]:
     """Bytes per frame a decoder graph moves at ``batch`` frames per run (weights shared by the batch)."""
     feeds = {"landmark_displacement": np.zeros((batch, num_landmarks, 3), np.float32)}

@@ -65,6 +65,12 @@ def torch_compile(module, workdir: Path, repeats: int = 9, timeout: float = 300)
     return {"works": True} | json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def graph_chunk(sess, default: int) -> int:
+    """The ``decode_chunk`` a decoder graph declares in its metadata (the runtime's run size), else ``default``."""
+    value = sess.get_modelmeta().custom_metadata_map.get("decode_chunk")
+    return int(value) if value else default
+
+
 def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> dict:
     """Median ms of one 30-frame decode by each reference (see the module docstring) and by each ONNX
     decoder graph in ``graphs`` (name -> file, key ``onnx_<name>_graph``), 1 thread."""
@@ -82,11 +88,12 @@ def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> di
     weights = rng.uniform(0, 1, (FRAMES, 52)).astype(np.float32)
     neutral = setup.face.neutral.astype(np.float32).reshape(-1)
 
-    def ort_decode(sess):
-        return lambda: [sess.run(None, {"landmark_displacement": x[i:i + chunk]}) for i in range(0, FRAMES, chunk)]
+    def ort_decode(path):
+        sess = ort.InferenceSession(str(path), session_options(1), providers=["CPUExecutionProvider"])
+        step = graph_chunk(sess, chunk)
+        return lambda: [sess.run(None, {"landmark_displacement": x[i:i + step]}) for i in range(0, FRAMES, step)]
 
-    fns = {f"onnx_{k}_graph": ort_decode(ort.InferenceSession(str(p), session_options(1), providers=["CPUExecutionProvider"]))
-           for k, p in graphs.items()}
+    fns = {f"onnx_{k}_graph": ort_decode(p) for k, p in graphs.items()}
     module = setup.decoder.torch_module.eval()
     xt = torch.from_numpy(x)
 

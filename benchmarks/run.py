@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .bench_models import REPO, setups
 from .faces_fused import fused_bundle, fused_decoder_onnx, is_procedural, procedural_setup, trained_ict_setup
-from .floors import copy_gbps, decoder_bytes_per_frame
+from .floors import copy_gbps, decoder_bytes_per_frame, graph_decode_chunk
 from .machine import machine_info
 from .peers import decode_peers, torch_compile
 from .sgemm_peak import sgemm_gflops
@@ -93,7 +93,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         fl = {}
         for g, path in graphs.items():
             flops = decoder_flops_per_frame(path)["total"]
-            moved = decoder_bytes_per_frame(path, DECODE_CHUNK)["total"]
+            moved = decoder_bytes_per_frame(path, graph_decode_chunk(path, DECODE_CHUNK))["total"]
             ms = out["peers"][name][f"onnx_{g}_graph"] / 30.0  # measured decoder ms per frame, 1 thread
             fl[g] = {"flops_per_frame": flops, "bytes_per_frame": moved, "measured_ms_per_frame": ms,
                      "sgemm_floor_ms_per_frame": flops / (peak["1"] * 1e9) * 1e3,

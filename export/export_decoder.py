@@ -3,13 +3,13 @@
 Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``displacement`` float32
 (B, N, 3) mm; spiral neighbourhoods and up-sampling are Gathers on constant index tensors.
 
-A checkpoint is exported as :class:`export.fast_graph.FastS2D` (the same function as the trained
-``S2DDecoder``, reordered for onnxruntime: ~1.5x faster, see docs/performance.md) and checked against the
-torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph plain`` exports the module as is,
-``--graph fused`` writes :mod:`export.fused_graph` (linear layer and up-samplings folded into the spiral
-convolutions: ~30 % of the FLOPs, a fifth of the kernels).
+A checkpoint is exported as :mod:`export.fused_graph` (the same function as the trained ``S2DDecoder`` with
+the first Linear and the up-samplings folded into the spiral convolutions: ~30 % of the FLOPs, a fifth of
+the kernels, ~2x faster than FastS2D on onnxruntime, see docs/performance.md) and checked against the torch
+decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph fast`` writes
+:class:`export.fast_graph.FastS2D` (the previous default), ``--graph plain`` the module as is.
 
-    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--graph fast]
+    python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--graph fused]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.mesh_io import faces_hash, write_mesh
 
 from .fast_graph import FastS2D
+from .fused_graph import DECODE_CHUNK as FUSED_DECODE_CHUNK
 from .fused_graph import fuse, fused_model
 from .metadata import attach, decoder_metadata
 from .onnx_export import FORBIDDEN_OPS, export_onnx, max_abs_errors
@@ -33,6 +34,7 @@ OUTPUTS = ("displacement",)
 PARITY_MM = 1e-4
 FAST_OPTIONS: dict = {}  # FastS2D's defaults are the measured best (docs/performance.md)
 GRAPHS = ("plain", "fast", "fused")
+DEFAULT_GRAPH = "fused"  # measured fastest (docs/performance.md); the default-model build uses it
 
 
 def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
@@ -54,8 +56,9 @@ def export_fused_decoder(s2d: torch.nn.Module, path: str | os.PathLike, *, num_v
     model = fused_model(fuse(s2d), sparse=sparse, num_landmarks=len(landmarks))
     if {n.op_type for n in model.graph.node} & FORBIDDEN_OPS:
         raise ValueError("the fused graph uses a forbidden op")
-    attach(model, decoder_metadata(num_vertices, topology_hash, landmarks, training_data=training_data,
-                                   training_command=training_command))
+    meta = decoder_metadata(num_vertices, topology_hash, landmarks, training_data=training_data,
+                            training_command=training_command)
+    attach(model, meta | {"decode_chunk": str(FUSED_DECODE_CHUNK)})  # the run size the runtime should use
     path = Path(path)
     with atomic_path(path) as tmp:
         onnx.save_model(model, str(tmp))
@@ -82,11 +85,11 @@ def export_decoder_checkpoint(checkpoint: str | os.PathLike, path: str | os.Path
                               face: str | os.PathLike | None = None, fast: bool = True,
                               graph: str | None = None) -> Path:
     """Export a ``training.s2d`` checkpoint (and optionally its neutral as ``face``) as ``graph`` (one of
-    :data:`GRAPHS`; default the FastS2D graph, the plain module if ``fast`` is False); the file is checked
+    :data:`GRAPHS`; default :data:`DEFAULT_GRAPH`, the plain module if ``fast`` is False); the file is checked
     against the torch decoder either way."""
     from training.s2d.checkpoint import decoder_from_checkpoint, load_checkpoint
 
-    graph = graph or ("fast" if fast else "plain")
+    graph = graph or (DEFAULT_GRAPH if fast else "plain")
     if graph not in GRAPHS:
         raise ValueError(f"unknown decoder graph {graph!r}; use one of {', '.join(GRAPHS)}")
 
@@ -115,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--face", type=Path, default=None, help="also write the template neutral here (.ply)")
-    ap.add_argument("--graph", choices=GRAPHS, default="fast", help="plain S2DDecoder, FastS2D (default) or fused")
+    ap.add_argument("--graph", choices=GRAPHS, default=DEFAULT_GRAPH, help="plain S2DDecoder, FastS2D or fused (default)")
     ap.add_argument("--plain-graph", action="store_true", help="the same as --graph plain")
     args = ap.parse_args(argv)
     print(export_decoder_checkpoint(args.checkpoint, args.out, args.face,

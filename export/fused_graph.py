@@ -37,7 +37,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-DENSE_MAX = 50_000  # dense A_k up to 1.2 MB of float32 (the two coarsest levels of the 5k and 11k faces)
+DENSE_MAX = 50_000
+#: gathered floats per frame per Gather + MatMul pair (measured: 8,000 is ~2x faster than one pair per level at
+#: 8-16 frames per run on the 5k and 11k faces, docs/performance.md)
+DEFAULT_BLOCK = 8000
+#: frames per run the fused graph is fastest at (measured 4 / 8 / 16 / 30 on the 5k face: 56.7 / 44.3 / 35.0 /
+#: 38.6 CPU ms per 30-frame transition, loaded machine); written to the decoder's ``decode_chunk`` metadata
+DECODE_CHUNK = 16  # dense A_k up to 1.2 MB of float32 (the two coarsest levels of the 5k and 11k faces)
 SPARSE_MODES = ("gather", "dense", "auto")
 OPSET = 17
 
@@ -181,9 +187,14 @@ def flops_per_frame(f: FusedDecoder, sparse: str = "auto") -> dict[str, int]:
     return {"matmul": int(mm), "elementwise": int(ew), "total": int(mm + ew)}
 
 
-def fused_model(f: FusedDecoder, *, sparse: str = "auto", input_name: str = "landmark_displacement",
-                output_name: str = "displacement", num_landmarks: int | None = None):
-    """The fused graph as an ``onnx.ModelProto`` (float32, int64 indices, dynamic batch ``batch``)."""
+def fused_model(f: FusedDecoder, *, sparse: str = "auto", block: int | None = DEFAULT_BLOCK,
+                input_name: str = "landmark_displacement", output_name: str = "displacement",
+                num_landmarks: int | None = None):
+    """The fused graph as an ``onnx.ModelProto`` (float32, int64 indices, dynamic batch ``batch``).
+
+    ``block``: gathered floats per frame per Gather + MatMul pair in ``gather`` levels (``block / (K * C_out)``
+    fine vertices; None: one pair per level); smaller blocks keep the gathered rows in the caches between the
+    two kernels, at the price of more kernels."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -212,9 +223,14 @@ def fused_model(f: FusedDecoder, *, sparse: str = "auto", input_name: str = "lan
         x = node("Reshape", [x, const(f"flat{i}", np.array([-1, cin]), np.int64)], f"h{i - 1}_rows")
         z = node("MatMul", [x, const(f"W{i}", lv.weight)], f"z{i}")  # (S, Vc*B, Cout)
         z = node("Reshape", [z, const(f"zshape{i}", np.array([s * lv.num_coarse, -1]), np.int64)], f"z{i}_rows")
-        if mode == "gather":
-            g = node("Gather", [z, const(f"rows{i}", lv.rows, np.int64)], f"g{i}", axis=0)  # (Vf, K, B*Cout)
-            y = node("MatMul", [const(f"vals{i}", lv.values[:, None, :]), g], f"a{i}")  # (Vf, 1, B*Cout)
+        if mode == "gather":  # per block of fine vertices: Gather (Vb, K, B*Cout) + MatMul (Vb, 1, K) -> (Vb, 1, B*Cout)
+            parts = []
+            step = max(8, block // (lv.rows.shape[1] * cout)) if block else lv.num_fine
+            for j, lo in enumerate(range(0, lv.num_fine, step)):
+                hi = min(lv.num_fine, lo + step)
+                g = node("Gather", [z, const(f"rows{i}_{j}", lv.rows[lo:hi], np.int64)], f"g{i}_{j}", axis=0)
+                parts.append(node("MatMul", [const(f"vals{i}_{j}", lv.values[lo:hi, None, :]), g], f"a{i}_{j}"))
+            y = parts[0] if len(parts) == 1 else node("Concat", parts, f"a{i}", axis=0)
         else:
             y = node("MatMul", [const(f"A{i}", lv.dense()), z], f"a{i}")  # (Vf, B*Cout)
         y = node("Reshape", [y, const(f"yshape{i}", np.array([lv.num_fine, -1, cout]), np.int64)], f"a{i}_vbc")

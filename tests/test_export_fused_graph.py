@@ -13,7 +13,14 @@ from facemotion_runtime.mesh_io import faces_hash
 
 from benchmarks.flops import decoder_flops_per_frame
 from export.export_decoder import PARITY_MM, check_parity, export_decoder, export_decoder_checkpoint
-from export.fused_graph import flops_per_frame, fuse, fused_model, reference_forward
+from export.fused_graph import (
+    DECODE_CHUNK,
+    DEFAULT_BLOCK,
+    flops_per_frame,
+    fuse,
+    fused_model,
+    reference_forward,
+)
 from export.onnx_export import FORBIDDEN_OPS
 from training.data.procedural.face_rig import make_rig
 from training.s2d.checkpoint import hierarchy_to_tensors, save_checkpoint
@@ -76,11 +83,13 @@ def test_folded_levels_are_the_up_sampled_spirals(decoder):
         assert lv.rows.min() >= 0 and lv.rows.max() < s * lv.num_coarse
 
 
-@pytest.mark.parametrize("sparse", ["gather", "dense", "auto"])
-def test_fused_graph_matches_the_reference_graph(decoder, face, tmp_path, sparse):
+@pytest.mark.parametrize(("sparse", "block"), [("gather", None), ("gather", 2000), ("dense", None), ("auto", DEFAULT_BLOCK)])
+def test_fused_graph_matches_the_reference_graph(decoder, face, tmp_path, sparse, block):
     ref_path = export_decoder(decoder, tmp_path / "ref.onnx", num_vertices=5094,
                               topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
-    model = fused_model(fuse(decoder), sparse=sparse)
+    model = fused_model(fuse(decoder), sparse=sparse, block=block)
+    if block:  # several Gather + MatMul pairs per level, joined by a Concat
+        assert sum(n.op_type == "Gather" for n in model.graph.node) > len(fuse(decoder).levels)
     assert not {n.op_type for n in model.graph.node} & FORBIDDEN_OPS
     for batch in (1, 4, 7):  # dynamic batch
         x = _x(batch, seed=batch).numpy()
@@ -93,7 +102,7 @@ def test_fused_graph_has_a_third_of_the_flops_and_few_kernels(decoder, face, tmp
                               topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
     fused_path = tmp_path / "fused.onnx"
     f = fuse(decoder)
-    onnx.save_model(fused_model(f, sparse="gather"), str(fused_path))
+    onnx.save_model(fused_model(f, sparse="gather", block=None), str(fused_path))
     counted, ref = decoder_flops_per_frame(fused_path), decoder_flops_per_frame(ref_path)
     assert counted["matmul"] == flops_per_frame(f, "gather")["matmul"]
     assert counted["total"] < 0.45 * ref["total"]
@@ -112,3 +121,23 @@ def test_export_checkpoint_as_fused_graph(decoder, hierarchy, face, tmp_path):
     assert check_parity(decoder, out, 68) <= PARITY_MM
     with pytest.raises(ValueError, match="unknown decoder graph"):
         export_decoder_checkpoint(ckpt, tmp_path / "x.onnx", graph="sparse")
+
+
+def test_fused_export_declares_the_run_size_the_runtime_uses(decoder, face, tmp_path):
+    from types import SimpleNamespace
+
+    from facemotion_runtime.api import DECODE_CHUNK as FALLBACK
+    from facemotion_runtime.api import decode_chunk_of
+
+    from export.export_decoder import export_fused_decoder
+
+    path = export_fused_decoder(decoder, tmp_path / "d.onnx", num_vertices=5094,
+                                topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["decode_chunk"] == str(DECODE_CHUNK) != str(FALLBACK)
+
+    def bundle(m):
+        return SimpleNamespace(manifest={"files": {"decoder.onnx": {"metadata": m}}})
+
+    assert decode_chunk_of(bundle(meta)) == DECODE_CHUNK
+    assert decode_chunk_of(bundle({})) == FALLBACK  # decoders exported before: the runtime's own run size

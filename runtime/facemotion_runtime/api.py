@@ -10,7 +10,7 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    displacement (generator metadata ``prototypes``)), reference = the neutral
    landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
-   runs of :data:`DECODE_CHUNK` frames (small runs stay in cache and bound onnxruntime's arena; the
+   runs of :func:`decode_chunk_of` frames, up to ``threads`` runs at once (small runs stay in cache and bound onnxruntime's arena; the
    output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
 
 Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
@@ -19,6 +19,7 @@ in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from collections.abc import Sequence as Seq
@@ -38,7 +39,17 @@ from .srvf import from_unit, resample_srvf, to_unit
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
-DECODE_CHUNK = 4  # frames per decoder run (measured fastest with the smallest arena; docs/performance.md)
+DECODE_CHUNK = 4  # frames per decoder run where the decoder's metadata names none (docs/performance.md)
+
+
+def decode_chunk_of(bundle: ModelBundle) -> int:
+    """Frames per decoder run: the decoder's own ``decode_chunk`` metadata (the run size its export measured
+    fastest; the fused graph's is 16), else :data:`DECODE_CHUNK`."""
+    meta = bundle.manifest["files"]["decoder.onnx"].get("metadata", {})
+    try:
+        return max(1, int(json.loads(meta["decode_chunk"])))
+    except (KeyError, TypeError, ValueError):
+        return DECODE_CHUNK
 
 
 def unit_scale(units: str) -> float:
@@ -70,9 +81,10 @@ def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
-    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK, anchor_neutral: bool = True):
+    def __init__(self, bundle: ModelBundle, decode_chunk: int | None = None, anchor_neutral: bool = True):
         self.bundle = bundle
-        self.decode_chunk = max(1, int(decode_chunk))
+        #: frames per decoder run (default: :func:`decode_chunk_of` the bundle); up to ``threads`` run at once
+        self.decode_chunk = max(1, int(decode_chunk or decode_chunk_of(bundle)))
         #: a transition that ends in "neutral" ends exactly on the face's neutral landmarks: the generated
         #: end's offset is spread linearly over that transition, so drift cannot build up across a sequence
         self.anchor_neutral = bool(anchor_neutral)
