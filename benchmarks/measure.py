@@ -65,11 +65,12 @@ def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: in
     return out
 
 
-def chunk_sweep(setup: Setup, chunks: list[int], repeats: int, t: int = 1) -> dict:
-    """The API transition against the decode chunk (frames per decoder run), shipped and FastS2D graphs."""
+def chunk_sweep(setup: Setup, chunks: list[int], repeats: int, t: int = 1, extra: dict[str, Path] | None = None) -> dict:
+    """The API transition against the decode chunk (frames per decoder run), shipped and FastS2D graphs (and
+    the models folders in ``extra``, e.g. the fused graph's)."""
     from .bench_models import make_bundle
 
-    dirs = {"shipped_graph": setup.models_dir}
+    dirs = {"shipped_graph": setup.models_dir} | dict(extra or {})
     if setup.fast_decoder is not None:
         dirs["fast_graph"] = make_bundle(f"{setup.face.name}-fast", setup.face, setup.models_dir / "generator.onnx",
                                          setup.fast_decoder)

@@ -198,7 +198,8 @@ def _analysis(r: dict) -> list[str]:
     if cs:
         best = {k: min(v, key=lambda x: x["median_ms"]) for k, v in cs.items()}
         default = next(x for x in cs["shipped_graph"] if x["chunk"] == max(y["chunk"] for y in cs["shipped_graph"]))
-        txt = (f"- **Latency** ({_f(r['transition_ms']['1'])} ms per 30-frame transition on 1 thread, goal < 20 ms): "
+        txt = (f"- **Latency** ({_f(r['transition_ms']['1'])} ms per 30-frame transition on 1 thread with the shipped "
+               f"decoder file, goal <= {r['goals']['transition_ms_1_thread']['goal']:.0f} ms): "
                f"the decoder is memory-bound (it reaches {_f(r['decoder_fraction_of_sgemm_peak']['1'] * 100)} % of "
                "the sgemm peak at batch 30: Gathers and the up-sampling's Mul/ReduceSum, not MatMuls, lead the "
                f"profile). Smaller decoder runs stay in cache: chunk {default['chunk']} -> "
@@ -207,11 +208,16 @@ def _analysis(r: dict) -> list[str]:
         if "fast_graph" in best:
             txt += (f"; exporting the same decoder as `FastS2D` (3-gather up-sampling, linear-first last layer) "
                     f"-> {_f(best['fast_graph']['median_ms'])} ms at chunk {best['fast_graph']['chunk']}")
+        if "fused_graph" in best:
+            txt += (f"; as the fused graph (`export.fused_graph`: Linear and up-samplings folded into the spiral "
+                    f"convolutions, blocked gathers) -> {_f(best['fused_graph']['median_ms'])} ms at chunk "
+                    f"{best['fused_graph']['chunk']}")
         L.append(txt + ".")
     sp = g["speedup_vs_torch"]
-    L.append(f"- **Speed-up vs torch eager** ({_f(sp['value'], 2)}x, goal >= 3x): torch's eager gather "
-             "(`index_select`) and matmuls run the same memory-bound kernels; the gain comes from the graph "
-             "(FastS2D) and the decode chunk above, which torch eager at batch 30 does not use.")
+    L.append(f"- **Speed-up vs torch eager** ({_f(sp['value'], 2)}x with the shipped file, goal >= "
+             f"{sp['goal']:.0f}x): torch's eager gather (`index_select`) and matmuls run the same memory-bound "
+             "kernels; the gain comes from the graph (FastS2D, the fused graph: see the speed references) and "
+             "the decode chunk above, which torch eager at batch 30 does not use.")
     per_v = [f"{f['name']} {_f(r['transition'][f['name']]['1']['api']['median_ms'] / f['vertices'] * 1e3, 1)}"
              for f in r["faces"]]
     per_f = [x["ms_per_frame"] for x in r["frame_scaling"]]

@@ -59,15 +59,29 @@ def floors_section(r: dict) -> list[str]:
          f"{r.get('api_decode_chunk', 4)} frames per run (`benchmarks.floors`). Measured = the decoder alone, "
          "30 frames in runs of the API's chunk, 1 thread. A fraction of 1 would be the decoder running at the "
          "sgemm peak on its FLOPs, or at the copy bandwidth on its bytes.", "",
-         "| face | graph | MFLOP / frame | MB / frame | measured ms / frame | sgemm floor ms | fraction | "
-         "bandwidth floor ms | fraction |", "|---|---|---|---|---|---|---|---|---|"]
+         "| face | graph | ONNX nodes | MFLOP / frame | MB / frame | measured ms / frame | sgemm floor ms | fraction | "
+         "bandwidth floor ms | fraction |", "|---|---|---|---|---|---|---|---|---|---|"]
     for face, graphs in r["floors"].items():
         for g, v in graphs.items():
-            L.append(f"| {face} | {g} | {_f(v['flops_per_frame'] / 1e6)} | {_f(v['bytes_per_frame'] / 1e6)} | "
+            L.append(f"| {face} | {g} | {v.get('nodes', 'n/a')} | {_f(v['flops_per_frame'] / 1e6)} | "
+                     f"{_f(v['bytes_per_frame'] / 1e6)} | "
                      f"{_f(v['measured_ms_per_frame'], 3)} | {_f(v['sgemm_floor_ms_per_frame'], 3)} | "
                      f"{_f(v['sgemm_floor_fraction'], 3)} | {_f(v['bandwidth_floor_ms_per_frame'], 3)} | "
                      f"{_f(v['bandwidth_floor_fraction'], 3)} |")
-    return L + [""]
+    L += ["", "`shipped` = the decoder file in the models folder; on the torch module's weights: `plain` = its "
+          "export as is (the reference graph), `fast` = FastS2D, `fused` = `export.fused_graph`. The fused graph "
+          "folds the first Linear into the first spiral convolution (one Gemm) and each up-sampling into the next "
+          "spiral convolution: `Z_s = h W_s` on the coarse level, then each fine vertex sums its ~22 weighted rows "
+          "of `Z` (a sparse matrix with <= 27 non-zeros per row, as one Gather + a batched MatMul per block of "
+          "fine vertices). That is about a third of the FLOPs and fewer bytes; what made it fast was cutting each "
+          "level's Gather + MatMul into blocks of ~8,000 gathered floats per frame, so the gathered rows are still "
+          "in the caches when the MatMul reads them (one pair per level, 37 nodes, was no faster than FastS2D; the "
+          "blocks make it more, smaller kernels: the node counts above), and running 16 frames per run (its "
+          "`decode_chunk` metadata). onnxruntime's "
+          "`SparseToDenseMatMul` (contrib) would skip the gathered copy altogether, but onnxruntime turns a sparse "
+          "initializer into a dense one when it loads a model, so the op only takes a sparse matrix fed at run "
+          "time, which the decoder contract does not have.", ""]
+    return L
 
 
 def peers_section(r: dict) -> list[str]:

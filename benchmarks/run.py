@@ -95,7 +95,10 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
             flops = decoder_flops_per_frame(path)["total"]
             moved = decoder_bytes_per_frame(path, graph_decode_chunk(path, DECODE_CHUNK))["total"]
             ms = out["peers"][name][f"onnx_{g}_graph"] / 30.0  # measured decoder ms per frame, 1 thread
-            fl[g] = {"flops_per_frame": flops, "bytes_per_frame": moved, "measured_ms_per_frame": ms,
+            import onnx
+
+            nodes = len(onnx.load(str(path), load_external_data=False).graph.node)
+            fl[g] = {"flops_per_frame": flops, "bytes_per_frame": moved, "measured_ms_per_frame": ms, "nodes": nodes,
                      "sgemm_floor_ms_per_frame": flops / (peak["1"] * 1e9) * 1e3,
                      "bandwidth_floor_ms_per_frame": moved / (copy_gbps_peak * 1e9) * 1e3}
             fl[g]["sgemm_floor_fraction"] = fl[g]["sgemm_floor_ms_per_frame"] / ms
@@ -124,7 +127,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     return out
 
 
-def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = None) -> dict:
+def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = None, subdivided: bool = True) -> dict:
     from . import measure
 
     t_start = time.time()
@@ -139,7 +142,7 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     res["copy_bandwidth"] = {"dram": copy_gbps(64 if quick else 256, 3 if quick else 7),
                              "cache": copy_gbps(4, 20 if quick else 200)}
     _stage("faces and models", t_start)
-    faces = setups(include_subdivided=not quick, include_ict=not quick)
+    faces = setups(include_subdivided=subdivided and not quick, include_ict=not quick)
     roles = {"bundled": faces[0]}
     if is_procedural(faces[0]):
         roles["procedural"] = faces[0]
@@ -180,7 +183,9 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     _stage("decoder profile", t_start)
     res["decoder_profile"] = measure.decoder_profile(main, runs=2 if quick else 10)
     _stage("decode-chunk sweep", t_start)
-    res["chunk_sweep"] = measure.chunk_sweep(main, [1, 30] if quick else [1, 4, 8, 30], reps)
+    fused_main = fused_decoder_onnx(main)
+    res["chunk_sweep"] = measure.chunk_sweep(main, [1, 30] if quick else [1, 4, 8, 16, 30], reps,
+                                             extra={"fused_graph": fused_bundle(main, fused_main)} if fused_main else None)
     res["import_s"] = measure.import_times()
     from facemotion_runtime import api
 
@@ -226,12 +231,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=None, help="folder for performance.json (quick: a temp dir)")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeats", type=int, default=None, help="timed runs per measurement (default 20; quick 3)")
+    ap.add_argument("--no-subdivided", action="store_true", help="leave out the 44k-vertex subdivided ICT face")
     args = ap.parse_args(argv)
     if args.quick:
         out = args.out or Path(tempfile.mkdtemp(prefix="facemotion-bench-"))
     else:
         out = args.out or REPO / "docs" / "results"
-    res = run(args.quick, out, args.threads, args.repeats)
+    res = run(args.quick, out, args.threads, args.repeats, subdivided=not args.no_subdivided)
     if not args.quick:
         from .report import write_report
 

@@ -4,8 +4,8 @@ Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``disp
 (B, N, 3) mm; spiral neighbourhoods and up-sampling are Gathers on constant index tensors.
 
 A checkpoint is exported as :mod:`export.fused_graph` (the same function as the trained ``S2DDecoder`` with
-the first Linear and the up-samplings folded into the spiral convolutions: ~30 % of the FLOPs, a fifth of
-the kernels, ~2x faster than FastS2D on onnxruntime, see docs/performance.md) and checked against the torch
+the first Linear and the up-samplings folded into the spiral convolutions: ~30 % of the FLOPs, ~2x faster
+than FastS2D on onnxruntime, see docs/performance.md) and checked against the torch
 decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph fast`` writes
 :class:`export.fast_graph.FastS2D` (the previous default), ``--graph plain`` the module as is.
 

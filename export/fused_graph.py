@@ -1,5 +1,5 @@
-"""S2D-Dec as a *fused* ONNX graph: the same function as :class:`training.s2d.decoder.S2DDecoder` in fewer,
-bigger steps (about 30 % of its FLOPs and a fifth of its kernels).
+"""S2D-Dec as a *fused* ONNX graph: the same function as :class:`training.s2d.decoder.S2DDecoder` with about
+30 % of its FLOPs and fewer bytes moved.
 
 Two foldings, both exact up to float32 rounding (the folded weights are computed in float64):
 
@@ -20,11 +20,14 @@ Transpose -> per level [MatMul ``Z``, sparse product, + bias, ELU] -> Transpose 
 The sparse product ``A_k Z`` (``sparse=``):
 
 * ``"gather"`` (standard ONNX): ``Gather`` the ``K`` rows of each fine vertex (``K`` = most non-zeros of a
-  row, zero-weight padding) to ``(V, K, B * C_out)`` and a batched ``MatMul`` with the ``(V, 1, K)`` weights;
+  row, zero-weight padding) to ``(V, K, B * C_out)`` and a batched ``MatMul`` with the ``(V, 1, K)`` weights,
+  in blocks of fine vertices (``block``, :data:`DEFAULT_BLOCK` gathered floats per frame) joined by a
+  ``Concat``: a block's gathered rows are still in the caches when its MatMul reads them, which made the
+  graph ~2x faster than one pair per level;
 * ``"dense"`` (standard ONNX): one ``MatMul`` with ``A_k`` stored dense -- for the coarse levels, where the
   dense matrix is small, it is one kernel instead of two and moves less;
-* ``"contrib"``: onnxruntime's ``com.microsoft.SparseToDenseMatMul`` with ``A_k`` a sparse (COO)
-  initializer: no gathered intermediate at all (onnxruntime only; single-threaded kernel).
+  (onnxruntime's contrib ``SparseToDenseMatMul`` would need no gathered copy, but onnxruntime densifies
+  sparse initializers when it loads a model, so it only takes a sparse matrix fed at run time: not used.)
 * ``"auto"``: ``dense`` where ``A_k`` has at most :data:`DENSE_MAX` entries, else ``gather``.
 
 :func:`fuse` does the folding (numpy), :func:`reference_forward` evaluates the folded maths in float64
