@@ -178,7 +178,7 @@ def _mode(lv: FusedLevel, sparse: str) -> str:
 
 def flops_per_frame(f: FusedDecoder, sparse: str = "auto") -> dict[str, int]:
     """FLOPs of one frame through the fused graph: matmul (2 x MACs, the sparse products at their stored
-    entries: non-zeros for contrib, padded K for gather, all for dense) and element-wise (bias, ELU)."""
+    entries: padded K for gather, all for dense) and element-wise (bias, ELU)."""
     mm = 2 * f.first_weight.size
     ew = f.first_bias.size * 2
     for lv in f.levels:
