@@ -10,8 +10,8 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    displacement (generator metadata ``prototypes``)), reference = the neutral
    landmarks; consecutive transitions share their boundary frame, so there are ``k*(frames-1)+1`` frames;
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
-   runs of :func:`decode_chunk_of` frames, up to ``threads`` runs at once (small runs stay in cache and bound onnxruntime's arena; the
-   output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
+   runs of :func:`decode_chunk_of` frames, up to ``threads`` runs at once (small runs stay in cache and
+   bound onnxruntime's arena; the output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
 
 Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
 in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve several threads.
@@ -31,7 +31,7 @@ from . import sphere
 from ._atomic import _parent_ready
 from .errors import InputError, OutputError
 from .mesh_io import Mesh, check_topology, read_mesh
-from .models import ModelBundle
+from .models import DECODER_FILE, ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
@@ -45,7 +45,7 @@ DECODE_CHUNK = 4  # frames per decoder run where the decoder's metadata names no
 def decode_chunk_of(bundle: ModelBundle) -> int:
     """Frames per decoder run: the decoder's own ``decode_chunk`` metadata (the run size its export measured
     fastest; the fused graph's is 16), else :data:`DECODE_CHUNK`."""
-    meta = bundle.manifest["files"]["decoder.onnx"].get("metadata", {})
+    meta = bundle.manifest["files"][DECODER_FILE].get("metadata", {})
     try:
         return max(1, int(json.loads(meta["decode_chunk"])))
     except (KeyError, TypeError, ValueError):

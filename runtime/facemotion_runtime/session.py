@@ -29,19 +29,13 @@ from .threads import default_threads
 DEFAULT_PROVIDERS = ("CPUExecutionProvider",)
 
 
-SPINNING = "session.intra_op.allow_spinning"
-
-
-def session_options(threads: int | None = None, spinning: bool = True):
-    """Session options with ``threads`` intra-op threads, one inter-op thread and full graph optimisation;
-    ``spinning=False`` lets idle intra-op workers sleep at once instead of spinning after each run."""
+def session_options(threads: int | None = None):
+    """Session options with ``threads`` intra-op threads, one inter-op thread and full graph optimisation."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = int(threads) if threads else default_threads()
     opts.inter_op_num_threads = 1
-    if not spinning:
-        opts.add_session_config_entry(SPINNING, "0")
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     opts.log_severity_level = 3
     return opts
