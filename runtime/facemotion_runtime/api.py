@@ -11,8 +11,8 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    boundary frame, so there are ``k*(frames-1)+1`` frames. Steps 1-2 are :func:`~.compose.compose`,
    the one composition (the GAN evaluation and the benchmark run it too);
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
-   runs of :data:`DECODE_CHUNK` frames (small runs stay in cache and bound onnxruntime's arena; the
-   output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
+   runs of :func:`decode_chunk_of` frames, up to ``threads`` runs at once (small runs stay in cache and
+   bound onnxruntime's arena; the output is still produced ``chunk`` frames at a time), added to the neutral mesh (:func:`~.motion.displace`).
 
 Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
 in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve several threads.
@@ -20,6 +20,7 @@ in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from collections.abc import Sequence as Seq
@@ -31,7 +32,7 @@ from . import compose
 from .errors import InputError, ModelError
 from .limits import check_fps, check_frames, check_memory, check_total
 from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
-from .models import ModelBundle
+from .models import DECODER_FILE, ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
@@ -39,7 +40,17 @@ from .units import unit_scale
 from .writers import SequenceInfo, check_target, write_chunks
 
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
-DECODE_CHUNK = 4  # frames per decoder run (measured fastest with the smallest arena; docs/performance.md)
+DECODE_CHUNK = 4  # frames per decoder run where the decoder's metadata names none (docs/performance.md)
+
+
+def decode_chunk_of(bundle: ModelBundle) -> int:
+    """Frames per decoder run: the decoder's own ``decode_chunk`` metadata (the run size its export measured
+    fastest; the fused graph's is 16), else :data:`DECODE_CHUNK`."""
+    meta = bundle.manifest["files"][DECODER_FILE].get("metadata", {})
+    try:
+        return max(1, int(json.loads(meta["decode_chunk"])))
+    except (KeyError, TypeError, ValueError):
+        return DECODE_CHUNK
 
 
 def finite(array, name: str, shape_tail: tuple[int, ...] | None = None, bound: float | None = None) -> np.ndarray:
@@ -72,9 +83,10 @@ def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
-    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK, anchor_neutral: bool = True):
+    def __init__(self, bundle: ModelBundle, decode_chunk: int | None = None, anchor_neutral: bool = True):
         self.bundle = bundle
-        self.decode_chunk = max(1, int(decode_chunk))
+        #: frames per decoder run (default: :func:`decode_chunk_of` the bundle); up to ``threads`` run at once
+        self.decode_chunk = max(1, int(decode_chunk or decode_chunk_of(bundle)))
         #: a transition that ends in "neutral" ends exactly on the face's neutral landmarks: the generated
         #: end's offset is spread linearly over that transition, so drift cannot build up across a sequence
         self.anchor_neutral = bool(anchor_neutral)
@@ -149,9 +161,9 @@ class FaceMotion:
         """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
         d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
         d = d.reshape(-1, *d.shape[-2:]).astype(np.float32)
-        out = [self.bundle.decoder.run(None, {"landmark_displacement": d[i:i + chunk]})[0]
-               for i in range(0, len(d), max(1, chunk))]
-        return np.concatenate(out) if out else np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+        if not len(d):
+            return np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+        return self.bundle.decoder.run_chunks("landmark_displacement", d, chunk)  # chunks run concurrently
 
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:

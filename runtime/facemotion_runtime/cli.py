@@ -33,7 +33,7 @@ EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + SIGINT, 128 + SIGTERM
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", type=Path, default=None, help="models folder (default: the bundled models)")
-    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: usable CPUs)")
+    p.add_argument("--threads", type=int, default=None, help="decoder runs at once, one CPU thread each (default: usable CPUs)")
 
 
 def _output(p: argparse.ArgumentParser) -> None:
