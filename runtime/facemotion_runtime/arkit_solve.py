@@ -1,0 +1,128 @@
+"""Bounded least squares for blendshape weights, vectorised over frames (numpy only).
+
+Each frame ``t`` solves
+
+    w_t = argmin_{lo <= w <= hi} ||A w - b_t||^2 + ridge * ||w||^2
+
+for a fixed design matrix ``A`` (M, S) (the rig's shape deltas at the observed coordinates) and the
+frame's observation ``b_t`` (M,). Everything runs on the precomputed normal equations ``G = A^T A +
+ridge I`` (S, S) and ``c_t = A^T b_t``: a box-constrained quadratic programme per frame,
+
+    min 1/2 w^T G w - c^T w   subject to   lo <= w <= hi,
+
+solved by the primal-dual active-set method (semi-smooth Newton on ``w = clip(w - g / diag(G))``,
+``g = G w - c``): every iteration guesses each frame's lower/upper/free sets from the last iterate,
+then solves all frames' reduced systems in one batched ``np.linalg.solve``. It usually stops after 3-8
+iterations; frames whose sets have not settled after :data:`MAX_ACTIVE_SET_ITERS` (the method may cycle
+on ill-conditioned ``G``) finish with accelerated projected gradient (FISTA) from that point. The
+result satisfies the KKT conditions to :data:`KKT_TOL` (relative), which the tests check against
+``scipy.optimize.lsq_linear``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_ACTIVE_SET_ITERS = 25
+FISTA_ITERS = 3000
+KKT_TOL = 1e-7
+
+
+def _kkt_violation(w: np.ndarray, g: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Per-frame max |w - clip(w - g)| (0 exactly at a KKT point), on the gradient's scale."""
+    return np.abs(w - np.clip(w - g, lo, hi)).max(axis=1, initial=0.0)
+
+
+def _fista(gram: np.ndarray, c: np.ndarray, w: np.ndarray, lo: float, hi: float, iters: int) -> np.ndarray:
+    """Accelerated projected gradient on the box QP from ``w`` (T, S); step 1/L, L = largest eigenvalue."""
+    step = 1.0 / max(float(np.linalg.eigvalsh(gram)[-1]), 1e-300)
+    y, t = w.copy(), 1.0
+    for _ in range(iters):
+        w_next = np.clip(y - step * (y @ gram - c), lo, hi)
+        t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        y = w_next + ((t - 1.0) / t_next) * (w_next - w)
+        w, t = w_next, t_next
+    return w
+
+
+def solve_box_qp(gram: np.ndarray, c: np.ndarray, lo: float = 0.0, hi: float = 1.0,
+                 max_iters: int = MAX_ACTIVE_SET_ITERS) -> np.ndarray:
+    """``argmin_{lo<=w<=hi} 1/2 w^T G w - c^T w`` for every row of ``c`` (T, S); ``G`` (S, S) SPD.
+
+    Returns (T, S) float64.
+    """
+    gram = np.asarray(gram, dtype=np.float64)
+    c = np.atleast_2d(np.asarray(c, dtype=np.float64))
+    t_count, s = c.shape
+    if gram.shape != (s, s):
+        raise ValueError(f"gram must be ({s}, {s}) for {s} unknowns, got {gram.shape}")
+    if t_count == 0:
+        return np.zeros((0, s))
+    scale = np.sqrt(np.maximum(np.diag(gram), 1e-300))
+    # Jacobi-scale the problem (u = scale * w) so one step and one threshold fit every shape
+    g_s = gram / scale[:, None] / scale[None, :]
+    c_s = c / scale[None, :]
+    lo_s, hi_s = lo * scale, hi * scale
+    u = np.linalg.solve(g_s, c_s.T).T  # unconstrained start: the free sets of the first guess
+    lower = np.zeros((t_count, s), bool)
+    upper = np.zeros((t_count, s), bool)
+    todo = np.arange(t_count)
+    diag = np.arange(s)
+    for it in range(max_iters):
+        guess = u[todo] - (u[todo] @ g_s - c_s[todo])
+        new_lower = guess <= lo_s
+        new_upper = (guess >= hi_s) & ~new_lower
+        if it:
+            moved = ~((new_lower == lower[todo]).all(1) & (new_upper == upper[todo]).all(1))
+            todo, new_lower, new_upper = todo[moved], new_lower[moved], new_upper[moved]
+            if len(todo) == 0:
+                break
+        lower[todo], upper[todo] = new_lower, new_upper
+        fixed = new_lower | new_upper
+        bound = np.where(new_lower, lo_s, np.where(new_upper, hi_s, 0.0))
+        # free rows: G_FF u_F = c_F - G_FA u_A; fixed rows: u_i = bound_i (identity rows and columns)
+        mats = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, g_s[None])
+        mats[:, diag, diag] += fixed
+        rhs = np.where(fixed, bound, c_s[todo] - bound @ g_s)
+        u[todo] = np.linalg.solve(mats, rhs[..., None])[..., 0]
+    u = np.clip(u, lo_s, hi_s)
+    grad = u @ g_s - c_s
+    bad = np.nonzero(_kkt_violation(u, grad, lo_s, hi_s) > KKT_TOL * (1.0 + np.abs(c_s).max(1)))[0]
+    if len(bad):
+        u[bad] = _fista(g_s, c_s[bad], u[bad], lo_s, hi_s, FISTA_ITERS)
+    return u / scale[None, :]
+
+
+class BoundedLeastSquares:
+    """Precomputed normal equations of ``min_{lo<=w<=hi} ||A w - b||^2 + ridge ||w||^2``.
+
+    ``design`` (M, S); ``fixed_zero`` (S,) bool marks unknowns pinned to 0 (shapes the observations
+    cannot see). :meth:`solve` takes observations (T, M) and returns weights (T, S) float32.
+    """
+
+    def __init__(self, design: np.ndarray, ridge: float = 0.0, lo: float = 0.0, hi: float = 1.0,
+                 fixed_zero: np.ndarray | None = None):
+        a = np.asarray(design, dtype=np.float64)
+        if a.ndim != 2:
+            raise ValueError(f"design must be (M, S), got {a.shape}")
+        self.num_unknowns = a.shape[1]
+        self.lo, self.hi, self.ridge = float(lo), float(hi), float(ridge)
+        self.fixed_zero = (np.zeros(a.shape[1], bool) if fixed_zero is None
+                           else np.asarray(fixed_zero, bool).reshape(a.shape[1]))
+        self.free = np.nonzero(~self.fixed_zero)[0]
+        self.design = a[:, self.free]
+        self.gram = self.design.T @ self.design + self.ridge * np.eye(len(self.free))
+
+    def solve_normal(self, c: np.ndarray) -> np.ndarray:
+        """Weights (T, S) from ``A^T b`` rows (T, S_free) of the free unknowns."""
+        w = np.zeros((len(c), self.num_unknowns), np.float32)
+        if len(self.free):
+            w[:, self.free] = solve_box_qp(self.gram, c, self.lo, self.hi)
+        return w
+
+    def solve(self, observations: np.ndarray) -> np.ndarray:
+        """Weights (T, S) float32 for observations (T, M) (or (M,) -> (1, S))."""
+        b = np.atleast_2d(np.asarray(observations, dtype=np.float64))
+        if b.shape[1] != self.design.shape[0]:
+            raise ValueError(f"observations must have {self.design.shape[0]} columns, got {b.shape}")
+        return self.solve_normal(b @ self.design)
