@@ -1,23 +1,27 @@
-"""Train the default models on our procedural face and export them into ``models/``.
+"""Train the default models on the ICT-FaceKit face and export them into ``models/``.
 
-    python -m export.build_default_models [--out models] [--seed 0] [--s2d-epochs 30] [--s2d-minutes 25]
-        [--s2d-schedule cosine] [--s2d-frame-step 4] [--gan-iters 2200] [--threads 1] [--reuse] [--quick]
+    python -m export.build_default_models [--out models] [--rig ict] [--preset coma-emotions] [--seed 0]
+        [--s2d-epochs 30] [--s2d-minutes 25] [--s2d-schedule cosine] [--s2d-frame-step 4] [--gan-iters 2200]
+        [--threads 1] [--reuse] [--quick]
 
-The one documented way to produce what ships (only our own procedural face feeds it):
+The one documented way to produce what ships (ICT-FaceKit, ``../shared/data/ict-face``, MIT licence; its
+notice ships in the bundle as ``LICENSE-ICT-FaceKit.txt``):
 
-1. ``training.data.synth.presets.cached_preset('coma-like', 'ours', seed)``: the synthetic CoMA-like
-   4D data set on the procedural rig (``training/data/procedural``), cached in ``$FACEMOTION_CACHE``;
+1. ``training.data.synth.presets.cached_preset('coma-emotions', 'ict', seed)``: the synthetic 4D data set
+   (12 CoMA labels + six emotions) on the rig, cached in ``$FACEMOTION_CACHE``;
 2. S2D-Dec: ``training.s2d.train.train_s2d`` on its frames (cosine learning-rate decay over the epochs or
    the time budget, whichever ends first: it beat the paper's constant rate in the evaluation's Table 4);
 3. Motion3DGAN: ``training.data.augment.augment`` (real + geodesic-augmented transitions), then
    ``training.gan.train.train``;
 4. export (``export.export_decoder`` / ``export.export_generator``), ``face.ply`` (the decoder's template
-   neutral, mm), ``manifest.json``;
+   neutral, mm); then the other decoder kinds (``export.build_kinds``: ``rig.npz``, ``linear.npz``), every
+   kind scored on held-out subjects, the most accurate the default; ``manifest.json`` with those numbers;
 5. checks: torch vs onnxruntime on random and real inputs at batch 1 and 17, the runtime loading the
    folder, model sizes; written to ``docs/results/export_parity.json``.
 
 Checkpoints and intermediate files go to ``$FACEMOTION_CACHE/default-models/`` (``--work``).
 ``--quick`` is a smoke run (few epochs/iterations) into a scratch folder, never into ``models/``.
+``--rig ours`` (the procedural face) builds a bundle for tests, never into ``models/``.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -40,7 +45,11 @@ from .onnx_export import max_abs_errors
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_MODEL_BYTES = 8 * 2**20
-PRESET, RIG = "coma-like", "ours"
+PRESET, RIG = "coma-emotions", "ict"  # what ships in models/
+ICT_LICENCE = "LICENSE-ICT-FaceKit.txt"
+QUICK_KINDS = {"pca_k": 40, "heldout_subjects": 1, "heldout_step": 12}  # --quick: small held-out set
+ICT_SOURCE = ("ICT-FaceKit (USC Institute for Creative Technologies, https://github.com/ICT-VGL/ICT-FaceKit, "
+              "MIT licence, see LICENSE-ICT-FaceKit.txt): its neutral, 53 expression shapes and identity modes")
 
 
 def _cache() -> Path:
@@ -111,12 +120,14 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
-          rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET) -> dict:
+          rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET, kinds: bool = True,
+          kinds_options: dict | None = None) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
     """
-    from training.data.synth.presets import cached_preset
+    from training.data.rig_files import ict_folder
+    from training.data.synth.presets import cached_preset, get_preset, get_rig
     from training.s2d.checkpoint import load_checkpoint
 
     t0 = time.time()
@@ -137,14 +148,34 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     export_decoder_checkpoint(s2d, out / DECODER_FILE, face=out / FACE_FILE)
     export_generator_checkpoint(gan, out / GENERATOR_FILE,
                                 training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
-    write_manifest(out, [GENERATOR_FILE, DECODER_FILE, FACE_FILE])
-    for name in (GENERATOR_FILE, DECODER_FILE, FACE_FILE, "manifest.json"):
+    files, extra = [GENERATOR_FILE, DECODER_FILE, FACE_FILE], {}
+    rig_obj = get_rig(rig)
+    source = ICT_SOURCE if rig == "ict" else f"rig {rig_obj.name!r} ({rig})"
+    if rig == "ict":
+        shutil.copyfile(ict_folder() / "LICENSE", out / ICT_LICENCE)
+        files.append(ICT_LICENCE)
+    extra["source"] = {"face": source, "training_data": data.source, "licence": ICT_LICENCE if rig == "ict" else None}
+    if kinds:
+        print("[4b/5] decoder kinds (linear, rig) and their scores on held-out subjects", file=sys.stderr)
+        from .build_kinds import build_kinds
+
+        spec, kind_files = build_kinds(out, rig_obj, data, get_preset(preset), source, threads=threads, seed=seed,
+                                       **(kinds_options or {}))
+        files += kind_files
+        extra["decoders"] = spec
+    write_manifest(out, files, extra)
+    for name in (*files, "manifest.json"):
         (out / name).chmod(0o644)  # atomic writes create 0600 temporaries; the wheel must ship readable files
     print("[5/5] checks", file=sys.stderr)
     from facemotion_runtime import FaceMotion
 
     fm = FaceMotion.load(out)
     seq = fm.generate(["neutral", fm.labels[1], fm.labels[3]], seed=0)
+    smoke_kinds = {}
+    for kind in fm.bundle.decoder_kinds:
+        s = FaceMotion.load(out, decoder=kind).generate(["neutral", fm.labels[1], "neutral"], seed=0)
+        smoke_kinds[kind] = {"frames": s.num_frames, "finite": bool(np.isfinite(s.vertices).all()),
+                             "blendshapes": None if s.blendshapes is None else list(s.blendshapes.shape)}
     sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
     report = {
         "command": command, "reused_checkpoints": reuse, "preset": preset, "rig": str(rig), "seed": seed,
@@ -152,7 +183,9 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
         "sizes_ok": all(sizes[n] <= MAX_MODEL_BYTES for n in (GENERATOR_FILE, DECODER_FILE)),
-        "runtime_smoke": {"frames": seq.num_frames, "finite": bool(np.isfinite(seq.vertices).all())},
+        "runtime_smoke": {"frames": seq.num_frames, "finite": bool(np.isfinite(seq.vertices).all()),
+                          "default_decoder": fm.bundle.default_decoder, "kinds": smoke_kinds},
+        "decoders": extra.get("decoders"), "source": extra["source"],
         "seconds": {"s2d": round(t_s2d - t0, 1), "gan": round(t_gan - t_s2d, 1), "total": round(time.time() - t0, 1)},
         "torch_threads": threads,
     }
@@ -168,7 +201,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=REPO / "models")
     ap.add_argument("--work", type=Path, default=None, help="checkpoints (default $FACEMOTION_CACHE/default-models)")
     ap.add_argument("--rig", default=RIG,
-                    help="'ours' (the shipped default), 'ict', or an ARKit-style rig folder; not 'ours' needs --out")
+                    help="'ict' (the shipped default), 'ours' (the procedural face, for tests) or an ARKit-style "
+                         "rig folder; not 'ict' needs --out")
     ap.add_argument("--preset", default=PRESET, help="synthetic data set (training.data.synth.presets)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--s2d-epochs", type=int, default=30)
@@ -181,23 +215,27 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reuse", action="store_true",
                     help="re-export the checkpoints already in --work (train only those missing)")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
+    ap.add_argument("--no-kinds", action="store_true", help="ship the s2d decoder only (no rig.npz / linear.npz)")
     args = ap.parse_args(argv)
     command = "python -m export.build_default_models " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    if args.rig != RIG and args.out.resolve() == (REPO / "models").resolve():
-        sys.exit("build_default_models: models/ ships only models of our procedural face; "
-                 f"give --out DIR for rig {args.rig!r}")
-    rig_tag = "" if args.rig == RIG else "-" + "".join(c if c.isalnum() else "_" for c in str(args.rig))[-40:]
-    if args.preset != PRESET:
+    if (args.rig != RIG or args.preset != PRESET) and args.out.resolve() == (REPO / "models").resolve():
+        sys.exit(f"build_default_models: models/ ships only the {RIG!r} face with preset {PRESET!r}; "
+                 f"give --out DIR for rig {args.rig!r} / preset {args.preset!r}")
+    # work folders: seed0 (procedural, coma-like: the earlier default), seed0-<rig>[-<preset>] otherwise
+    rig_tag = "" if args.rig == "ours" else "-" + "".join(c if c.isalnum() else "_" for c in str(args.rig))[-40:]
+    if args.preset != "coma-like":
         rig_tag += "-" + args.preset
     work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}{rig_tag}")
     if args.quick:
         out = args.out if args.out != REPO / "models" else work / "models"
-        report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None, rig=args.rig)
+        report = build(out, work, args.seed, 1, 1.0, 40, 10, args.threads, command, None, rig=args.rig,
+                       preset=args.preset, kinds=not args.no_kinds, kinds_options=QUICK_KINDS)
     else:
         report = build(args.out, work, args.seed, args.s2d_epochs, args.s2d_minutes, args.s2d_frame_step,
                        args.gan_iters, args.threads, command,
                        REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
-                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset)
+                       args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset,
+                       kinds=not args.no_kinds)
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

@@ -118,3 +118,45 @@ def cached_models(tmp_path_factory) -> Path:
     if "dir" not in _BUILT:
         _BUILT["dir"] = build_models(tmp_path_factory.mktemp("standin-models"))
     return _BUILT["dir"]
+
+
+def standin_arkit_rig(seed: int = 5):
+    """A stand-in :class:`~facemotion_runtime.arkit_rig.ArkitRig` on the stand-in face: 51 smooth local
+    shapes (Gaussian bumps around random centres, up to ~6 mm), ``tongueOut`` absent (zero), as ICT-FaceKit."""
+    from facemotion_runtime.arkit_names import ARKIT_INDEX, ARKIT_NAMES
+    from facemotion_runtime.arkit_rig import ArkitRig
+
+    v, _, lm = face_mesh()
+    rng = np.random.default_rng(seed)
+    centres = v[rng.choice(len(v), len(ARKIT_NAMES), replace=False)]
+    dist = np.linalg.norm(v[None] - centres[:, None], axis=-1)  # (52, N)
+    bump = np.exp(-((dist / 30.0) ** 2))
+    deltas = bump[..., None] * rng.normal(0, 3.0, (len(ARKIT_NAMES), 1, 3))
+    present = np.ones(len(ARKIT_NAMES), bool)
+    present[ARKIT_INDEX["tongueOut"]] = False
+    deltas[~present] = 0.0
+    return ArkitRig(deltas, present, lm, "stand-in")
+
+
+def add_arkit_kinds(directory: Path, default: str = "rig") -> Path:
+    """Add ``rig.npz`` and ``linear.npz`` (the landmark pseudo-inverse of the stand-in rig) and a
+    ``decoders`` manifest section with ``default`` to a stand-in models folder."""
+    import json
+
+    from export.decoder_kinds import write_kinds
+    from export.manifest import write_manifest
+
+    directory = Path(directory)
+    rig = standin_arkit_rig()
+    design = rig.landmark_design()
+    linear_map = np.zeros((design.shape[0], design.shape[1]), np.float32)
+    linear_map[:, rig.present] = np.linalg.pinv(design[:, rig.present]).T
+    write_kinds(directory, rig, linear_map, "stand-in")
+    solver = {"ridge": 0.0, "unseen": ["tongueOut"]}
+    decoders = {"default": default, "kinds": {
+        "s2d": {"file": "decoder.onnx", "blendshapes": "dense", **solver},
+        "linear": {"file": "linear.npz", "blendshapes": "dense", **solver},
+        "rig": {"file": "rig.npz", "blendshapes": "landmarks", **solver}}, "scores": {}}
+    write_manifest(directory, extra={"decoders": decoders, "source": {"face": "stand-in"}})
+    json.loads((directory / "manifest.json").read_text())
+    return directory

@@ -28,6 +28,7 @@ import numpy as np
 
 from . import sphere
 from ._atomic import _parent_ready
+from .decoders import open_decoder
 from .errors import InputError, OutputError
 from .mesh_io import Mesh, check_topology, read_mesh
 from .models import ModelBundle
@@ -70,18 +71,25 @@ def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
-    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK, anchor_neutral: bool = True):
+    def __init__(self, bundle: ModelBundle, decode_chunk: int = DECODE_CHUNK, anchor_neutral: bool = True,
+                 decoder: str | None = None):
         self.bundle = bundle
         self.decode_chunk = max(1, int(decode_chunk))
+        #: the decoder kind in use (``s2d``, ``linear`` or ``rig``; default: the bundle's, see :mod:`.decoders`)
+        self.decoder = open_decoder(bundle, decoder, self.decode_chunk)
         #: a transition that ends in "neutral" ends exactly on the face's neutral landmarks: the generated
         #: end's offset is spread linearly over that transition, so drift cannot build up across a sequence
         self.anchor_neutral = bool(anchor_neutral)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
-             providers: list[str] | None = None) -> FaceMotion:
-        """Open the bundled models (or ``models_dir``); sessions start on first use."""
-        return cls(ModelBundle.load(models_dir, providers, threads))
+             providers: list[str] | None = None, decoder: str | None = None) -> FaceMotion:
+        """Open the bundled models (or ``models_dir``); sessions start on first use.
+
+        ``decoder`` picks a decoder kind the bundle has (``"s2d"``, ``"linear"``, ``"rig"``; default: the
+        one its build measured as the most accurate, :attr:`ModelBundle.default_decoder`).
+        """
+        return cls(ModelBundle.load(models_dir, providers, threads), decoder=decoder)
 
     @property
     def labels(self) -> list[str]:
@@ -164,21 +172,30 @@ class FaceMotion:
             start = track[-1]
         return np.concatenate(parts), frame_labels
 
-    def decode(self, landmark_displacement: np.ndarray, chunk: int = DECODE_CHUNK) -> np.ndarray:
-        """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm, ``chunk`` at a time."""
+    def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
+        """Dense displacements (T, N, 3) mm from landmark displacements (T, 68, 3) mm with the decoder in
+        use (:attr:`decoder`; an ``s2d`` decoder runs ``chunk`` frames at a time, default :attr:`decode_chunk`)."""
         d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
         d = d.reshape(-1, *d.shape[-2:]).astype(np.float32)
-        out = [self.bundle.decoder.run(None, {"landmark_displacement": d[i:i + chunk]})[0]
-               for i in range(0, len(d), max(1, chunk))]
-        return np.concatenate(out) if out else np.zeros((0, self.bundle.decoder_contract.num_vertices, 3))
+        if len(d) == 0:
+            return np.zeros((0, self.bundle.decoder_contract.num_vertices, 3), np.float32)
+        return self.decoder.decode(d, chunk or self.decode_chunk)
+
+    def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None = None) -> np.ndarray | None:
+        """ARKit weights (T, 52) float32 in [0, 1] of landmark displacements (T, 68, 3) mm (None: the
+        bundle has no ARKit rig); ``dense``: their decoded displacements, if already at hand."""
+        d = finite(landmark_displacement, "landmark displacement", (len(self.landmark_indices), 3))
+        d = d.reshape(-1, *d.shape[-2:])
+        return self.decoder.blendshapes(d, self.decode(d) if dense is None and self.decoder.kind != "rig" else dense)
 
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:
         lm = neutral.vertices[self.landmark_indices]
         for i in range(0, len(track), chunk):
-            d = self.decode(track[i:i + chunk] - lm, self.decode_chunk)
+            ld = (track[i:i + chunk] - lm).astype(np.float32)
+            d, weights = self.decoder.decode_frames(ld, self.decode_chunk)
             yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
-                           labels[i:i + chunk], fps)
+                           labels[i:i + chunk], fps, blendshapes=weights)
 
     # ---------------------------------------------------------------------------------------- public
     def generate_chunks(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None,
@@ -298,5 +315,7 @@ class FaceMotion:
 def concat(chunks: list[Sequence]) -> Sequence:
     """Join consecutive chunks of one sequence."""
     first = chunks[0]
+    weights = ([c.blendshapes for c in chunks] if all(c.blendshapes is not None for c in chunks) else None)
     return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
-                    [lab for c in chunks for lab in c.labels], first.fps, first.units)
+                    [lab for c in chunks for lab in c.labels], first.fps, first.units,
+                    blendshapes=None if weights is None else np.concatenate(weights))

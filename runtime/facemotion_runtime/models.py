@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .decoders import RIG_FILE, decoders_spec
 from .errors import ModelError
 from .mesh_io import Mesh, read_mesh
 from .session import OnnxModel
@@ -225,6 +226,32 @@ class ModelBundle:
                              f"{self.generator_contract.num_landmarks}; rebuild the models together")
         self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, threads, gen_meta)
         self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, threads, dec_meta)
+        #: the manifest's ``decoders`` section (kinds, default, build scores; see :mod:`.decoders`)
+        self.decoders = decoders_spec(self.manifest)
+        self._arkit_rig = None
+
+    @property
+    def decoder_kinds(self) -> list[str]:
+        """The decoder kinds this bundle has (``s2d``, ``linear``, ``rig``)."""
+        return sorted(self.decoders["kinds"])
+
+    @property
+    def default_decoder(self) -> str:
+        """The kind the bundle's build measured as the most accurate (``s2d`` for bundles without a rig)."""
+        return str(self.decoders["default"])
+
+    def arkit_rig(self):
+        """The face's 52 ARKit shapes (:class:`~.arkit_rig.ArkitRig`, loaded once), or None without ``rig.npz``."""
+        if self._arkit_rig is None and RIG_FILE in self.manifest["files"]:
+            from .arkit_rig import ArkitRig
+
+            rig = ArkitRig.load(self.directory / RIG_FILE)
+            dc = self.decoder_contract
+            if rig.num_vertices != dc.num_vertices or not np.array_equal(rig.landmarks, dc.landmarks):
+                raise ModelError(f"{RIG_FILE} does not fit the decoder's face ({rig.num_vertices} vertices; "
+                                 f"decoder: {dc.num_vertices}) or landmarks; rebuild the models together")
+            self._arkit_rig = rig
+        return self._arkit_rig
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, providers: list[str] | None = None,

@@ -32,6 +32,9 @@ class Sequence:
     labels: list[str] = field(default_factory=list)
     fps: float = 30.0
     units: str = "mm"
+    #: ARKit blendshape weights (T, 52) float32 in [0, 1], columns in :data:`~.arkit_names.ARKIT_NAMES`
+    #: order (None when the models have no ARKit rig)
+    blendshapes: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(check_vertices(self.vertices, "sequence"), dtype=np.float32)
@@ -49,6 +52,19 @@ class Sequence:
             raise InputError(f"sequence has {self.num_frames} frames but {len(self.labels)} labels")
         if not self.fps > 0:
             raise InputError(f"fps must be positive, got {self.fps}")
+        if self.blendshapes is not None:
+            w = np.asarray(self.blendshapes, dtype=np.float32)
+            if w.shape != (self.num_frames, 52) or not np.all((w >= 0) & (w <= 1)):
+                raise InputError(f"blendshapes must be ({self.num_frames}, 52) weights in [0, 1], got shape "
+                                 f"{w.shape}" + ("" if w.shape != (self.num_frames, 52) else " with values outside"))
+            self.blendshapes = w
+
+    @property
+    def blendshape_names(self) -> tuple[str, ...]:
+        """The names of the :attr:`blendshapes` columns (Apple's 52 ARKit names, in Apple's order)."""
+        from .arkit_names import ARKIT_NAMES
+
+        return ARKIT_NAMES
 
     @property
     def num_frames(self) -> int:

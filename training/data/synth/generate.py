@@ -70,6 +70,13 @@ class Synthesiser:
 
     def take(self, subject: Subject, label: str, recipe: Recipe, frame_step: int = 1, repeat: int = 0) -> Take:
         """One neutral -> apex -> neutral take of ``label`` (60-140 frames before ``frame_step``)."""
+        weights, apex, rng = self.take_weights(subject, label, recipe, frame_step, repeat)
+        verts = self.pose(subject, weights, rng)
+        return Take(subject.name, label, verts, apex=apex)
+
+    def take_weights(self, subject: Subject, label: str, recipe: Recipe, frame_step: int = 1,
+                     repeat: int = 0) -> tuple[np.ndarray, int, np.random.Generator]:
+        """The rig weights (T, S) of :meth:`take`, its apex frame, and the generator its noise comes from."""
         rng = subject.rng(label_key(label), 1, repeat)
         apex_w = apex_weights(self.rig, subject, label, recipe)
         timing = sample_timing(rng, subject.speed)
@@ -79,8 +86,7 @@ class Synthesiser:
         env = envelope(t[:, None] - lags[None], timing, subject.ease)  # (T, S)
         weights = apex_w[None] * env * self._jitter(rng, env.shape)
         weights[t == apex] = apex_w  # the apex frame is the recipe's apex pose
-        verts = self.pose(subject, weights, rng)
-        return Take(subject.name, label, verts, apex=(apex - apex % frame_step) // frame_step)
+        return weights, (apex - apex % frame_step) // frame_step, rng
 
     def transition(self, subject: Subject, a: str, b: str, recipes: dict[str, Recipe]) -> Take:
         """Apex of ``a`` -> apex of ``b`` (~30 frames, eased, both ends exact apex poses)."""
