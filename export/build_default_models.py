@@ -45,6 +45,10 @@ from .onnx_export import max_abs_errors
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_MODEL_BYTES = 8 * 2**20
+#: the wheel's per-part budget (bytes) for what models/ ships; the wheel stays < 20 MB in all
+MODEL_BUDGET = {"generator.onnx": 2 * 2**20, "decoder.onnx": 8 * 2**20, "face.ply": 2**20, "rig.npz": 2 * 2**20,
+                "linear.npz": 2**17, "LICENSE-ICT-FaceKit.txt": 2**12, "manifest.json": 2**18}
+MAX_BUNDLE_BYTES = 14 * 2**20
 PRESET, RIG = "coma-emotions", "ict"  # what ships in models/
 ICT_LICENCE = "LICENSE-ICT-FaceKit.txt"
 QUICK_KINDS = {"pca_k": 40, "heldout_subjects": 1, "heldout_step": 12}  # --quick: small held-out set
@@ -176,13 +180,15 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
         s = FaceMotion.load(out, decoder=kind).generate(["neutral", fm.labels[1], "neutral"], seed=0)
         smoke_kinds[kind] = {"frames": s.num_frames, "finite": bool(np.isfinite(s.vertices).all()),
                              "blendshapes": None if s.blendshapes is None else list(s.blendshapes.shape)}
-    sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
+    sizes = {n: (out / n).stat().st_size for n in (*files, "manifest.json")}
     report = {
         "command": command, "reused_checkpoints": reuse, "preset": preset, "rig": str(rig), "seed": seed,
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
-        "sizes_ok": all(sizes[n] <= MAX_MODEL_BYTES for n in (GENERATOR_FILE, DECODER_FILE)),
+        "sizes_ok": bool(all(v <= MODEL_BUDGET.get(n, MAX_MODEL_BYTES) for n, v in sizes.items())
+                         and sum(sizes.values()) <= MAX_BUNDLE_BYTES),
+        "budget": MODEL_BUDGET,
         "runtime_smoke": {"frames": seq.num_frames, "finite": bool(np.isfinite(seq.vertices).all()),
                           "default_decoder": fm.bundle.default_decoder, "kinds": smoke_kinds},
         "decoders": extra.get("decoders"), "source": extra["source"],

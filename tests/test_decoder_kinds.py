@@ -123,3 +123,18 @@ def test_sequence_rejects_bad_blendshapes():
     with pytest.raises(InputError, match="outside"):
         Sequence(v, f, [0], blendshapes=np.full((3, 52), 1.5))
     assert Sequence(v, f, [0], blendshapes=np.full((3, 52), 0.5)).blendshapes.dtype == np.float32
+
+
+def test_vrm_preset_names_are_accepted(plain_dir):
+    from facemotion_runtime.errors import LabelError
+    from facemotion_runtime.label_names import VRM_PRESETS, resolve_label
+
+    labels = ["neutral", "high_smile", "happy", "angry", "sad", "surprise"]
+    assert {v: resolve_label(v, labels) for v in ("happy", "angry", "sad", "surprised", "relaxed")} == \
+        {"happy": "happy", "angry": "angry", "sad": "sad", "surprised": "surprise", "relaxed": "high_smile"}
+    assert resolve_label("Surprised", labels) == "surprise" and set(VRM_PRESETS) >= {"happy", "relaxed"}
+    fm = FaceMotion.load(plain_dir, threads=1)  # stand-in: CoMA labels only
+    seq = fm.generate(["neutral", "relaxed"], seed=0, frames=5)
+    assert seq.labels[-1] == "high_smile"
+    with pytest.raises(LabelError, match="unknown label 'sad'"):
+        fm.generate(["neutral", "sad"], seed=0, frames=5)

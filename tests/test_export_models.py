@@ -1,10 +1,13 @@
-"""The shipped ``models/`` folder (built by ``python -m export.build_default_models``), where present.
+"""The shipped ``models/`` folder (built by ``python -m export.build_default_models``: ICT-FaceKit, coma-emotions).
 
-Skipped, with the reason, until the default models have been built.
+Skipped, with the reason, until the default models have been built. Everything is read from the bundle
+(manifest, metadata), not assumed.
 """
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,33 +15,81 @@ import pytest
 from facemotion_runtime import FaceMotion
 from facemotion_runtime.models import ModelBundle, read_manifest
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
+REPO = Path(__file__).resolve().parents[1]
+MODELS = REPO / "models"
 pytestmark = pytest.mark.skipif(not (MODELS / "manifest.json").is_file(),
                                 reason="models/ not built yet (python -m export.build_default_models)")
 
 
-def test_manifest_and_sizes():
+def _readme_first_command() -> str:
+    text = (REPO / "README.md").read_text()
+    return re.search(r"```bash\n(.*?)\n```", text, re.S).group(1)
+
+
+def test_manifest_files_and_budget():
+    from export.build_default_models import MAX_BUNDLE_BYTES, MODEL_BUDGET
+
     files = read_manifest(MODELS)["files"]
-    assert set(files) == {"generator.onnx", "decoder.onnx", "face.ply"}
-    for name in ("generator.onnx", "decoder.onnx"):
-        assert (MODELS / name).stat().st_size < 8 * 2**20
-    assert sum((MODELS / n).stat().st_size for n in files) < 10 * 2**20
+    assert set(files) == {"generator.onnx", "decoder.onnx", "face.ply", "rig.npz", "linear.npz",
+                          "LICENSE-ICT-FaceKit.txt"}
+    sizes = {n: (MODELS / n).stat().st_size for n in [*files, "manifest.json"]}
+    for name, size in sizes.items():
+        assert size <= MODEL_BUDGET[name], (name, size)
+    assert sum(sizes.values()) <= MAX_BUNDLE_BYTES < 20 * 2**20
 
 
-def test_contract_and_provenance():
+def test_contract_provenance_and_licence():
+    from training.data.recipes import COMA_LABELS, EMOTION_LABELS
+
     b = ModelBundle.load(MODELS)
     gc, dc = b.generator_contract, b.decoder_contract
-    assert gc.labels[0] == "neutral" and len(gc.labels) == 13 and gc.frames == 30
+    assert gc.labels == COMA_LABELS + EMOTION_LABELS[1:] and gc.frames == 30
+    assert {"angry", "disgust", "fear", "happy", "sad", "surprise"} <= set(gc.labels)
     assert len(dc.landmarks) == 68 and dc.num_vertices == len(b.face.vertices)
-    for source in (gc.training_data, dc.training_data):  # only our own procedural face feeds what ships
-        assert "procedural" in source and "ict" not in source.lower()
+    for source in (gc.training_data, dc.training_data):
+        assert "synth:coma-emotions:ict" in source
     assert "build_default_models" in gc.training_command and "build_default_models" in dc.training_command
+    manifest = read_manifest(MODELS)
+    assert "ICT-FaceKit" in manifest["source"]["face"] and manifest["source"]["licence"] == "LICENSE-ICT-FaceKit.txt"
+    notice = (MODELS / "LICENSE-ICT-FaceKit.txt").read_text()
+    assert "MIT License" in notice and "USC Institute for Creative Technologies" in notice
+    ict_licence = REPO.parent / "shared" / "data" / "ict-face" / "LICENSE"
+    if ict_licence.is_file():
+        assert notice == ict_licence.read_text()
 
 
-def test_generate_smoke():
-    fm = FaceMotion.load(MODELS, threads=1)
-    seq = fm.generate(["neutral", "mouth_open", "neutral"], seed=0, frames=10)
-    assert seq.num_frames == 19 and np.isfinite(seq.vertices).all()
+def test_default_kind_is_the_most_accurate_and_numbers_are_recorded():
+    spec = read_manifest(MODELS)["decoders"]
+    scores = spec["scores"]
+    kinds = sorted(spec["kinds"])
+    assert kinds == ["linear", "rig", "s2d"]
+    dense = {k: scores[k]["dense_mm"] for k in kinds}
+    assert spec["default"] == min(dense, key=dense.get)
+    assert scores["pca220_mm"] > 0 and scores["frames"] > 100 and scores["seed"] != 0
+    for k in kinds:
+        assert 0 <= scores[k]["landmarks"]["weight_mae"] < 0.5
+    assert ModelBundle.load(MODELS).default_decoder == spec["default"]
+
+
+@pytest.mark.parametrize("kind", ["s2d", "linear", "rig"])
+def test_every_kind_generates_on_the_ict_face(kind):
+    fm = FaceMotion.load(MODELS, threads=1, decoder=kind)
+    seq = fm.generate(["neutral", "happy", "surprise", "mouth_open", "neutral"], seed=0, frames=10)
+    assert seq.num_frames == 37 and seq.num_vertices == len(fm.face.vertices) > 10000
+    assert np.isfinite(seq.vertices).all()
     d = np.linalg.norm(seq.vertices - fm.face.vertices, axis=-1)
-    assert d[0].mean() < 1.0  # the neutral start decodes close to the neutral face (mm)
-    assert d.max() < 100.0  # and nothing flies off (mm)
+    assert d[0].mean() < 1.0 and d.max() < 100.0  # neutral start near the face; nothing flies off (mm)
+    assert d.mean(1).max() > 0.5  # it visibly moves
+    w = seq.blendshapes
+    assert w.shape == (37, 52) and w.min() >= 0 and w.max() <= 1
+    j = seq.blendshape_names.index("jawOpen")
+    assert w[27, j] > w[0, j] + 0.1  # mouth_open's apex opens the jaw
+
+
+def test_readme_first_command_labels_exist():
+    cmd = _readme_first_command()
+    labels = re.search(r"--sequence (\S+)", cmd).group(1).split(",")
+    fm = FaceMotion.load(MODELS, threads=1)
+    assert all(lab in fm.labels for lab in labels)
+    meta = json.loads((MODELS / "manifest.json").read_text())
+    assert meta["files"]["face.ply"]["kind"] == "face"

@@ -30,6 +30,7 @@ from . import sphere
 from ._atomic import _parent_ready
 from .decoders import open_decoder
 from .errors import InputError, OutputError
+from .label_names import resolve_label
 from .mesh_io import Mesh, check_topology, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
@@ -124,7 +125,7 @@ class FaceMotion:
         if len(labels) < 2:
             raise InputError(f"give at least two labels (one transition), got {list(labels)}")
         gc = self.bundle.generator_contract
-        return np.asarray([gc.label_index(lab) for lab in labels], dtype=np.int64)
+        return np.asarray([gc.label_index(resolve_label(lab, gc.labels)) for lab in labels], dtype=np.int64)
 
     def _z(self, count: int, seed: int | None) -> np.ndarray:
         dim = self.bundle.generator_contract.latent_dim
