@@ -11,7 +11,7 @@ frames, through the runtime's own decoders of the bundle (``facemotion_runtime.d
   the bundle solves them (``decoders.kinds.<default>.blendshapes``);
 * ``rig_from_weights_mm``: mean per-vertex error of the face's rig driven by those weights against the
   true mesh;
-* ``s2d_mm`` / ``pca220_mm``: S2D-Dec's and PCA-220's (fitted on the training frames, every 4th) dense
+* ``s2d_mm`` / ``pca220_mm``: S2D-Dec's and PCA-220's (fitted on the training frames, every 8th) dense
   errors on the same frames; ``kinds``: every kind with both weight sources (dense output, landmarks).
 
 GLB sizes by frame count come from :func:`glb_sizes_by_frames` (a separate slot: the ARKit file writers
@@ -51,7 +51,7 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
     from facemotion_runtime.arkit_rig import arkit_weights
     from facemotion_runtime.decoders import open_decoder
 
-    from export.build_kinds import TRAIN_FRAME_STEP, training_frames
+    from export.build_kinds import PCA_FRAME_STEP, thin_data
     from export.score_kinds import score_kinds
     from training.data.synth.heldout import heldout_frames
     from training.data.synth.presets import cached_preset, get_preset, get_rig
@@ -68,9 +68,7 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
     print(f"held-out: {subjects} subjects of seed {seed} x {len(preset.labels)} labels", file=sys.stderr)
     held = heldout_frames(rig, preset.labels, preset.recipes, subjects=subjects, seed=seed, frame_step=frame_step)
     print("PCA-220 on the training frames", file=sys.stderr)
-    _, _, _, thin = training_frames(cached_preset(preset_name, rig, seed=0, progress=False))
-    pca = PCA3DMM(k=220).fit(thin)
-    del thin
+    pca = PCA3DMM(k=220).fit(thin_data(cached_preset(preset_name, rig, seed=0, progress=False), PCA_FRAME_STEP))
     decoders = {k: open_decoder(bundle, k) for k in bundle.decoder_kinds}
     print(f"scoring {', '.join(decoders)} on {len(held)} frames", file=sys.stderr)
     scores = score_kinds(decoders, held, arkit, {"pca220": pca.predict})
@@ -87,7 +85,7 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
         "per_shape_weight_mae": scores["per_shape_weight_mae"], "true_weight_mean": scores["true_weight_mean"],
         "heldout": {"rig": rig_name, "preset": preset_name, "subjects": subjects, "seed": seed,
                     "frame_step": frame_step, "frames": len(held), "truth": "clean (no sensor noise)"},
-        "pca_train": {"frame_step": TRAIN_FRAME_STEP, "components": int(pca.n_components_)},
+        "pca_train": {"frame_step": PCA_FRAME_STEP, "components": int(pca.n_components_)},
         "models": str(bundle.directory), "glb": glb_sizes_by_frames(fm),
         "command": "python -m benchmarks.arkit " + " ".join(sys.argv[1:]), "seconds": None,
     }

@@ -4,10 +4,10 @@
 
 1. the bundle face's 52 ARKit shapes from the training rig (``rig.npz``, :func:`.decoder_kinds.face_arkit_rig`);
 2. on every 4th frame of the training takes: the ``linear`` map and the ``rig`` solver settings, each
-   tuned on 15 % of the takes held back (``linear.npz``);
+   tuned on 15 % of the takes held back (``linear.npz``); PCA-220 on every 8th;
 3. held-out frames of new synthetic subjects (seed :data:`~training.data.synth.heldout.HELDOUT_SEED`, so
    none of the shipped models saw them) with their true weights: every kind scored
-   (:func:`.score_kinds.score_kinds`) beside PCA-220 fitted on the same training frames;
+   (:func:`.score_kinds.score_kinds`) beside PCA-220 fitted on the training frames;
 4. the kind with the lowest dense error becomes the bundle's default, each kind's ARKit weights come from
    the source (dense output or landmarks) with the lowest weight error; all numbers go into the
    manifest's ``decoders`` section (see :mod:`facemotion_runtime.decoders`).
@@ -29,21 +29,27 @@ from .decoder_kinds import choose_rig_settings, face_arkit_rig, fit_linear_map, 
 from .score_kinds import choose, score_kinds
 
 TRAIN_FRAME_STEP = 4
+PCA_FRAME_STEP = 8  # PCA-220's exact eigendecomposition is O(frames^3): every 8th frame (~2,900 on ICT)
 HELDOUT_SUBJECTS = 4
 HELDOUT_FRAME_STEP = 6
 
 
-def training_frames(data, step: int = TRAIN_FRAME_STEP):
-    """(landmark (F, 68, 3), dense (F, N, 3), take index (F,), thinned FaceData) from every ``step``-th frame."""
+def thin_data(data, step: int):
+    """``data`` with every ``step``-th frame of each take (a view on the same arrays)."""
     from training.data.dataset import FaceData, Take
 
     takes = [Take(t.subject, t.label, np.asarray(t.vertices[::step]), apex=None, kind=t.kind, end_label=t.end_label)
              for t in data.takes]
+    return FaceData(data.faces, data.landmarks, data.neutrals, takes, data.units, data.source)
+
+
+def training_frames(data, step: int = TRAIN_FRAME_STEP):
+    """(landmark (F, 68, 3), dense (F, N, 3), take index (F,)) of every ``step``-th frame of each take."""
+    takes = thin_data(data, step).takes
     dense = np.concatenate([t.vertices.astype(np.float32) - data.neutrals[t.subject][None] for t in takes])
     take_of = np.concatenate([np.full(len(t.vertices), i) for i, t in enumerate(takes)])
     lm = np.asarray(data.landmarks, np.int64)
-    thin = FaceData(data.faces, data.landmarks, data.neutrals, takes, data.units, data.source)
-    return dense[:, lm].copy(), dense, take_of, thin
+    return dense[:, lm].copy(), dense, take_of
 
 
 def build_kinds(out: Path, rig, data, preset, source: str, threads: int = 1, seed: int = 0,
@@ -57,7 +63,7 @@ def build_kinds(out: Path, rig, data, preset, source: str, threads: int = 1, see
     t0 = time.time()
     face = read_mesh(out / FACE_FILE)
     arkit = face_arkit_rig(rig, face.vertices, source)
-    lm, dense, take_of, thin = training_frames(data)
+    lm, dense, take_of = training_frames(data)
     _, val_takes = split_frames(len(data.takes), 0.15, seed)
     val = np.nonzero(np.isin(take_of, val_takes))[0]
     linear_map, linear_fit = fit_linear_map(arkit, lm, dense, val, seed)
@@ -65,8 +71,8 @@ def build_kinds(out: Path, rig, data, preset, source: str, threads: int = 1, see
     print(f"  kinds: linear ridge {linear_fit['ridge']:g} (val {linear_fit['val_mm'][linear_fit['ridge']]:.3f} mm), "
           f"rig {rig_settings['relative_ridge']:g} gaze pinned {rig_settings['gaze_pinned']} "
           f"(val {rig_settings['val_mm']:.3f} mm)", file=sys.stderr)
-    pca = PCA3DMM(k=pca_k, seed=seed).fit(thin)
-    del dense, thin
+    pca = PCA3DMM(k=pca_k, seed=seed).fit(thin_data(data, PCA_FRAME_STEP))
+    del dense
     held = heldout_frames(rig, preset.labels, preset.recipes, subjects=heldout_subjects, seed=seed + 1000,
                           frame_step=heldout_step)
     solver = {k: rig_settings[k] for k in ("ridge", "unseen")}
@@ -86,7 +92,7 @@ def build_kinds(out: Path, rig, data, preset, source: str, threads: int = 1, see
     scores["fit"] = {"linear": {"ridge": linear_fit["ridge"], "val_mm": {f"{k:g}": v for k, v in linear_fit["val_mm"].items()}},
                      "rig": {k: v for k, v in rig_settings.items() if k not in ("ridge", "unseen")},
                      "train_frames": int(len(lm)), "train_frame_step": TRAIN_FRAME_STEP, "val_frames": int(len(val)),
-                     "pca_components": int(pca.n_components_)}
+                     "pca_components": int(pca.n_components_), "pca_frame_step": PCA_FRAME_STEP}
     scores["seconds"] = round(time.time() - t0, 1)
     return {"default": default, "kinds": kinds, "scores": scores,
             "chosen_by": "lowest mean per-vertex error (dense_mm) on the held-out frames"}, files

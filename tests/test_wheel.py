@@ -28,6 +28,13 @@ print("OK", fr.__version__, fr.__file__)
 """
 
 
+def _readme_sequence() -> str:
+    import re
+
+    first = re.search(r"```bash\n(.*?)\n```", (REPO / "README.md").read_text(), re.S).group(1)
+    return re.search(r"--sequence (\S+)", first).group(1)
+
+
 @pytest.mark.slow
 def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
     dist = tmp_path / "dist"
@@ -42,9 +49,12 @@ def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
     assert any(n.startswith("facemotion_runtime/srvf.py") for n in names)
     assert not [n for n in names if n.startswith(("training/", "export/", "tests/", "benchmarks/"))]
     assert not [n for n in names if n.endswith(".py") and ("torch" in Path(n).stem)]
-    if (REPO / "models" / "manifest.json").is_file():
+    shipped = (REPO / "models" / "manifest.json").is_file()
+    if shipped:
         assert "facemotion_runtime/default_models/manifest.json" in names
-    assert wheel.stat().st_size < 10e6, "the wheel must stay under 10 MB"
+        assert "facemotion_runtime/default_models/LICENSE-ICT-FaceKit.txt" in names  # ICT-FaceKit's MIT notice
+        assert "facemotion_runtime/default_models/rig.npz" in names
+    assert wheel.stat().st_size < 20e6, "the wheel must stay under 20 MB"
 
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
@@ -53,5 +63,18 @@ def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
     out = subprocess.run([str(py), "-c", CHECK], check=True, capture_output=True, text=True, cwd=tmp_path)
     assert out.stdout.startswith("OK")
     assert str(env_dir) in out.stdout  # the installed copy ran, not the repo's
+    if shipped:  # the README's first command (without the [viz] preview) on the bundled ICT face
+        cmd = [str(env_dir / "bin" / "facemotion"), "generate", "--sequence", _readme_sequence(), "--out",
+               str(tmp_path / "out" / "animation.glb")]
+        subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp_path)
+        assert (tmp_path / "out" / "animation.glb").stat().st_size > 10_000
+        probe = ("from facemotion_runtime import FaceMotion; fm = FaceMotion.load(); "
+                 "s = fm.generate(['neutral', 'happy'], frames=5); "
+                 "print(len(fm.face.vertices), s.blendshapes.shape, fm.decoder.kind)")
+        res = subprocess.run([str(py), "-c", probe], check=True, capture_output=True, text=True, cwd=tmp_path)
+        import json
+
+        meta = json.loads((REPO / "models" / "manifest.json").read_text())["files"]["decoder.onnx"]["metadata"]
+        assert res.stdout.split()[0] == meta["num_vertices"] and "(5, 52)" in res.stdout
     freeze = subprocess.run([str(py), "-m", "pip", "freeze"], check=True, capture_output=True, text=True).stdout
     assert "torch" not in freeze.lower() and "scipy" not in freeze.lower()
