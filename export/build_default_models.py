@@ -125,7 +125,7 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
           rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET, kinds: bool = True,
-          kinds_options: dict | None = None) -> dict:
+          kinds_options: dict | None = None, kinds_only: bool = False) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
@@ -145,14 +145,9 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     if not (reuse and s2d.is_file()):
         s2d = train_decoder(data, work, s2d_epochs, s2d_minutes, s2d_frame_step, seed, threads, command, s2d_schedule)
     t_s2d = time.time()
-    print("[3/5] Motion3DGAN", file=sys.stderr)
-    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
-    t_gan = time.time()
-    print(f"[4/5] export into {out}", file=sys.stderr)
+    print(f"[3/5] export S2D-Dec into {out}", file=sys.stderr)
     export_decoder_checkpoint(s2d, out / DECODER_FILE, face=out / FACE_FILE)
-    export_generator_checkpoint(gan, out / GENERATOR_FILE,
-                                training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
-    files, extra = [GENERATOR_FILE, DECODER_FILE, FACE_FILE], {}
+    files, extra = [DECODER_FILE, FACE_FILE], {}
     rig_obj = get_rig(rig)
     source = ICT_SOURCE if rig == "ict" else f"rig {rig_obj.name!r} ({rig})"
     if rig == "ict":
@@ -160,13 +155,27 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
         files.append(ICT_LICENCE)
     extra["source"] = {"face": source, "training_data": data.source, "licence": ICT_LICENCE if rig == "ict" else None}
     if kinds:
-        print("[4b/5] decoder kinds (linear, rig) and their scores on held-out subjects", file=sys.stderr)
-        from .build_kinds import build_kinds
+        print("[3b/5] decoder kinds (linear, rig) and their scores on held-out subjects", file=sys.stderr)
+        from facemotion_runtime.models import sha256_file
 
-        spec, kind_files = build_kinds(out, rig_obj, data, get_preset(preset), source, threads=threads, seed=seed,
-                                       **(kinds_options or {}))
+        from .build_kinds import cached_build_kinds
+
+        key = {"s2d": sha256_file(s2d), "face": sha256_file(out / FACE_FILE), "rig": str(rig), "preset": preset,
+               "seed": seed, "options": kinds_options or {}}
+        spec, kind_files = cached_build_kinds(out, work / "kinds", key if reuse else None, rig=rig_obj, data=data,
+                                              preset=get_preset(preset), source=source, threads=threads, seed=seed,
+                                              **(kinds_options or {}))
         files += kind_files
         extra["decoders"] = spec
+    t_kinds = time.time()
+    if kinds_only:
+        return {"decoders": extra.get("decoders"), "files": files}
+    print("[4/5] Motion3DGAN", file=sys.stderr)
+    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
+    t_gan = time.time()
+    export_generator_checkpoint(gan, out / GENERATOR_FILE,
+                                training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
+    files.insert(0, GENERATOR_FILE)
     write_manifest(out, files, extra)
     for name in (*files, "manifest.json"):
         (out / name).chmod(0o644)  # atomic writes create 0600 temporaries; the wheel must ship readable files
@@ -192,7 +201,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
         "runtime_smoke": {"frames": seq.num_frames, "finite": bool(np.isfinite(seq.vertices).all()),
                           "default_decoder": fm.bundle.default_decoder, "kinds": smoke_kinds},
         "decoders": extra.get("decoders"), "source": extra["source"],
-        "seconds": {"s2d": round(t_s2d - t0, 1), "gan": round(t_gan - t_s2d, 1), "total": round(time.time() - t0, 1)},
+        "seconds": {"s2d": round(t_s2d - t0, 1), "kinds": round(t_kinds - t_s2d, 1), "gan": round(t_gan - t_kinds, 1), "total": round(time.time() - t0, 1)},
         "torch_threads": threads,
     }
     if results is not None:
@@ -222,6 +231,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="re-export the checkpoints already in --work (train only those missing)")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     ap.add_argument("--no-kinds", action="store_true", help="ship the s2d decoder only (no rig.npz / linear.npz)")
+    ap.add_argument("--kinds-only", action="store_true",
+                    help="stop after S2D-Dec and the decoder kinds (scores cached in --work for a later --reuse)")
     args = ap.parse_args(argv)
     command = "python -m export.build_default_models " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     if (args.rig != RIG or args.preset != PRESET) and args.out.resolve() == (REPO / "models").resolve():
@@ -241,7 +252,10 @@ def main(argv: list[str] | None = None) -> None:
                        args.gan_iters, args.threads, command,
                        REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
                        args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset,
-                       kinds=not args.no_kinds)
+                       kinds=not args.no_kinds, kinds_only=args.kinds_only)
+        if args.kinds_only:
+            print(json.dumps({"default": report["decoders"]["default"], "files": report["files"]}))
+            return
     print(json.dumps({k: report[k] for k in ("parity", "bytes", "sizes_ok", "seconds")}, indent=1))
     if not report["parity"]["pass"] or not report["sizes_ok"]:
         sys.exit("build_default_models: parity or size check failed (see above)")

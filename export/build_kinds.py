@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -96,3 +98,26 @@ def build_kinds(out: Path, rig, data, preset, source: str, threads: int = 1, see
     scores["seconds"] = round(time.time() - t0, 1)
     return {"default": default, "kinds": kinds, "scores": scores,
             "chosen_by": "lowest mean per-vertex error (dense_mm) on the held-out frames"}, files
+
+
+def cached_build_kinds(out: Path, cache: Path, key: dict | None, **kwargs) -> tuple[dict, list[str]]:
+    """:func:`build_kinds`, re-used from ``cache`` when it was built for the same ``key`` (checkpoint and face
+    sha256, rig, preset, seed, options); ``key`` None always rebuilds (and refreshes the cache)."""
+    stamp = json.dumps(key, sort_keys=True) if key is not None else None
+    names = (RIG_FILE, LINEAR_FILE)
+    if stamp is not None and (cache / "key.json").is_file() and (cache / "key.json").read_text() == stamp \
+            and all((cache / n).is_file() for n in names):
+        for n in names:
+            shutil.copyfile(cache / n, out / n)
+            (out / n).chmod(0o644)
+        print(f"  kinds: re-used from {cache}", file=sys.stderr)
+        return json.loads((cache / "spec.json").read_text()), list(names)
+    spec, files = build_kinds(out, **kwargs)
+    cache.mkdir(parents=True, exist_ok=True)
+    (cache / "key.json").unlink(missing_ok=True)
+    for n in files:
+        shutil.copyfile(out / n, cache / n)
+    (cache / "spec.json").write_text(json.dumps(spec, indent=1))
+    if stamp is not None:
+        (cache / "key.json").write_text(stamp)
+    return spec, files
