@@ -125,7 +125,8 @@ def parity(out: Path, s2d_ckpt: Path, gan_ckpt: Path, data, trans, seed: int) ->
 def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float, s2d_frame_step: int,
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
           rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET, kinds: bool = True,
-          kinds_options: dict | None = None, kinds_only: bool = False) -> dict:
+          kinds_options: dict | None = None, kinds_only: bool = False,
+          gan_checkpoint: Path | None = None) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
@@ -171,7 +172,12 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
     if kinds_only:
         return {"decoders": extra.get("decoders"), "files": files}
     print("[4/5] Motion3DGAN", file=sys.stderr)
-    gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
+    if gan_checkpoint is not None:  # a given generator checkpoint (e.g. an earlier gan/last.pt)
+        from training.data.transitions import Transitions
+
+        gan, trans = Path(gan_checkpoint), Transitions.load(work / "transitions.npz")
+    else:
+        gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
     t_gan = time.time()
     export_generator_checkpoint(gan, out / GENERATOR_FILE,
                                 training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
@@ -191,7 +197,7 @@ def build(out: Path, work: Path, seed: int, s2d_epochs: int, s2d_minutes: float,
                              "blendshapes": None if s.blendshapes is None else list(s.blendshapes.shape)}
     sizes = {n: (out / n).stat().st_size for n in (*files, "manifest.json")}
     report = {
-        "command": command, "reused_checkpoints": reuse, "preset": preset, "rig": str(rig), "seed": seed,
+        "command": command, "reused_checkpoints": reuse, "gan_checkpoint": str(gan), "preset": preset, "rig": str(rig), "seed": seed,
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
@@ -231,6 +237,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="re-export the checkpoints already in --work (train only those missing)")
     ap.add_argument("--quick", action="store_true", help="smoke run into a scratch folder (not models/)")
     ap.add_argument("--no-kinds", action="store_true", help="ship the s2d decoder only (no rig.npz / linear.npz)")
+    ap.add_argument("--gan-checkpoint", type=Path, default=None,
+                    help="export this Motion3DGAN checkpoint (e.g. WORK/gan/last.pt) instead of training/reusing final.pt")
     ap.add_argument("--kinds-only", action="store_true",
                     help="stop after S2D-Dec and the decoder kinds (scores cached in --work for a later --reuse)")
     args = ap.parse_args(argv)
@@ -252,7 +260,7 @@ def main(argv: list[str] | None = None) -> None:
                        args.gan_iters, args.threads, command,
                        REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json",
                        args.reuse, rig=args.rig, s2d_schedule=args.s2d_schedule, preset=args.preset,
-                       kinds=not args.no_kinds, kinds_only=args.kinds_only)
+                       kinds=not args.no_kinds, kinds_only=args.kinds_only, gan_checkpoint=args.gan_checkpoint)
         if args.kinds_only:
             print(json.dumps({"default": report["decoders"]["default"], "files": report["files"]}))
             return
