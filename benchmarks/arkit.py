@@ -80,6 +80,7 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
         "s2d_mm": scores["s2d"]["dense_mm"], "pca220_mm": scores["pca220_mm"],
         "default_decoder": default, "weights_from": src, "dense_mm_default": scores[default]["dense_mm"],
         "kinds": {k: scores[k] for k in decoders},
+        "settings": bundle.decoders["kinds"],
         "rig_true_weights_mm": scores["rig_true_weights_mm"],
         "weights_from_true_dense_mae": scores["weights_from_true_dense_mae"],
         "per_shape_weight_mae": scores["per_shape_weight_mae"], "true_weight_mean": scores["true_weight_mean"],
@@ -87,6 +88,9 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
                     "frame_step": frame_step, "frames": len(held), "truth": "clean (no sensor noise)"},
         "pca_train": {"frame_step": PCA_FRAME_STEP, "components": int(pca.n_components_)},
         "models": str(bundle.directory), "glb": glb_sizes_by_frames(fm),
+        # what was measured (the generator plays no part): compare with models/manifest.json
+        "model_sha256": {n: bundle.manifest["files"][n]["sha256"] for n in ("decoder.onnx", "face.ply", "rig.npz",
+                                                                            "linear.npz") if n in bundle.manifest["files"]},
         "command": "python -m benchmarks.arkit " + " ".join(sys.argv[1:]), "seconds": None,
     }
     # a few apex frames for the picture: truth, rig from solved weights, S2D-Dec

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +78,25 @@ def write_doc(res: dict, path: Path, picture_path: Path) -> Path:
          f"| `pca220_mm` (PCA-220 fitted to the landmarks) | {_fmt(res['pca220_mm'])} |",
          f"| rig driven by the *true* weights (representation floor) | {_fmt(res['rig_true_weights_mm'])} |",
          f"| weights solved from the *true* dense displacements | {_fmt(res['weights_from_true_dense_mae'])} |", "",
+         "## How the weights are made", "",
+         "- **Names.** ICT-FaceKit's 53 shapes map onto Apple's 52 (`facemotion_runtime.arkit_rig`): "
+         "`...Left`/`...Right` are ICT's `..._L`/`..._R` (the subject's own sides); ICT splits `browInnerUp` and "
+         "`cheekPuff` into `_L`/`_R`, which become one ARKit shape each, the pair driven together by one weight "
+         "(delta = L + R; a true weight is the mean of the two sides); ICT has no `tongueOut` (no tongue in the "
+         "mesh): its shape is zero and its weight always 0.",
+         "- **Solver.** Bounded least squares, weights in [0, 1], vectorised over frames "
+         "(`facemotion_runtime.arkit_solve`: primal-dual active set on precomputed normal equations, FISTA "
+         "fallback; tested against `scipy.optimize.lsq_linear`), numpy only.",
+         "- **Source.** Each kind solves from its dense output or from the 68 landmarks, whichever the build "
+         "measured as closer to the true weights: " + ", ".join(
+             f"`{k}` from {v.get('blendshapes', 'dense') if k != 'rig' else 'landmarks'}"
+             for k, v in res.get("settings", {}).items()) + ". The `rig` kind *is* the landmark solve.",
+         "- **What the landmarks cannot see.** `tongueOut` (no shape) is always 0; in the landmark solve "
+         "these shapes are pinned to 0 (chosen on validation takes by the build): "
+         + ", ".join(f"`{n}`" for n in res.get("settings", {}).get("rig", {}).get("unseen", [])) +
+         ". The eye-gaze shapes of ICT-FaceKit only move the eyelids (there are no eyeballs in the mesh) and "
+         "no label of the generator looks around, so a gaze weight from the landmarks would only be the "
+         "eyelids' blink/squint motion mis-attributed.", "",
          "## Every kind, both weight sources", "",
          "| kind | dense mm | weights from landmarks: MAE / rig mm | weights from dense output: MAE / rig mm |",
          "|---|---|---|---|"]
@@ -94,7 +114,11 @@ def write_doc(res: dict, path: Path, picture_path: Path) -> Path:
           "| shape | from landmarks | from true dense | mean true weight |", "|---|---|---|---|"]
     for name, v in worst:
         L.append(f"| `{name}` | {v:.4f} | {ps['weights_from_true_dense'][name]:.4f} | {res['true_weight_mean'][name]:.4f} |")
-    L += ["", f"![held-out frames: truth, rig from solved weights, S2D-Dec]({picture_path.relative_to(path.parent.parent).as_posix() if picture_path.is_relative_to(path.parent.parent) else picture_path})", ""]
+    rel = Path(os.path.relpath(picture_path.resolve(), path.resolve().parent)).as_posix()
+    L += ["", f"![held-out frames: truth, rig from solved weights, S2D-Dec]({rel})", "",
+          "*Top: apex frames of a held-out subject. Middle: the face's rig driven by the ARKit weights the default "
+          "kind solves (colour: per-vertex error). Bottom: S2D-Dec. Below: the solved against the true weights "
+          "of the first frame.*", ""]
     glb = res.get("glb")
     L += ["## GLB sizes by frame count", "",
           "Not measured in this run (the ARKit file writers provide `benchmarks.arkit.glb_sizes_by_frames`)."

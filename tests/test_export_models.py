@@ -93,3 +93,15 @@ def test_readme_first_command_labels_exist():
     assert all(lab in fm.labels for lab in labels)
     meta = json.loads((MODELS / "manifest.json").read_text())
     assert meta["files"]["face.ply"]["kind"] == "face"
+
+
+def test_arkit_results_measured_the_shipped_decoders():
+    path = REPO / "docs" / "results" / "arkit.json"
+    if not path.is_file():
+        pytest.skip("docs/results/arkit.json not written yet (python -m benchmarks.arkit)")
+    res = json.loads(path.read_text())
+    files = read_manifest(MODELS)["files"]
+    assert res["model_sha256"] and all(files[n]["sha256"] == sha for n, sha in res["model_sha256"].items())
+    assert res["default_decoder"] == ModelBundle.load(MODELS).default_decoder
+    for key in ("weight_mae", "rig_from_weights_mm", "s2d_mm", "pca220_mm"):
+        assert res[key] > 0
