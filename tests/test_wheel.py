@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import venv
@@ -58,23 +59,26 @@ def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
 
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the installed copy, not the repo's
     py = env_dir / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], check=True)
-    out = subprocess.run([str(py), "-c", CHECK], check=True, capture_output=True, text=True, cwd=tmp_path)
+    subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], check=True, env=clean)
+    out = subprocess.run([str(py), "-c", CHECK], check=True, capture_output=True, text=True, cwd=tmp_path, env=clean)
     assert out.stdout.startswith("OK")
     assert str(env_dir) in out.stdout  # the installed copy ran, not the repo's
     if shipped:  # the README's first command (without the [viz] preview) on the bundled ICT face
         cmd = [str(env_dir / "bin" / "facemotion"), "generate", "--sequence", _readme_sequence(), "--out",
                str(tmp_path / "out" / "animation.glb")]
-        subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp_path)
+        subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp_path, env=clean)
         assert (tmp_path / "out" / "animation.glb").stat().st_size > 10_000
         probe = ("from facemotion_runtime import FaceMotion; fm = FaceMotion.load(); "
                  "s = fm.generate(['neutral', 'happy'], frames=5); "
                  "print(len(fm.face.vertices), s.blendshapes.shape, fm.decoder.kind)")
-        res = subprocess.run([str(py), "-c", probe], check=True, capture_output=True, text=True, cwd=tmp_path)
+        res = subprocess.run([str(py), "-c", probe], check=True, capture_output=True, text=True, cwd=tmp_path,
+                             env=clean)
         import json
 
         meta = json.loads((REPO / "models" / "manifest.json").read_text())["files"]["decoder.onnx"]["metadata"]
         assert res.stdout.split()[0] == meta["num_vertices"] and "(5, 52)" in res.stdout
-    freeze = subprocess.run([str(py), "-m", "pip", "freeze"], check=True, capture_output=True, text=True).stdout
+    freeze = subprocess.run([str(py), "-m", "pip", "freeze"], check=True, capture_output=True, text=True,
+                            env=clean).stdout
     assert "torch" not in freeze.lower() and "scipy" not in freeze.lower()
