@@ -203,6 +203,12 @@ class FaceMotion:
                          "memory", "stream it with generate_to(path, ...) or generate_chunks(...)")
         return total
 
+    def _info(self, neutral: Mesh, fps: float, total: int) -> SequenceInfo:
+        """What the writers know before the first chunk (the face's ARKit shapes where the bundle has them)."""
+        rig = self.bundle.arkit_rig()
+        return SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", total,
+                            neutral.vertices, None if rig is None else rig.deltas)
+
     def _outputs(self, path, format, also, overwrite) -> list[tuple]:
         """The output targets, each checked (:func:`.writers.check_target`) before any work."""
         targets = [(path, format)] + [(p, None) for p in also]
@@ -249,8 +255,7 @@ class FaceMotion:
         targets = self._outputs(path, format, also, overwrite)
         neutral = self.neutral(mesh, units)
         total = self._total(labels, frames)
-        info = SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", total,
-                            neutral.vertices)
+        info = self._info(neutral, fps, total)
         chunks = self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps, chunk=chunk)
         return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
 
@@ -349,8 +354,7 @@ class FaceMotion:
         fps = check_fps(fps)
         targets = self._outputs(path, format, also, overwrite)
         neutral, target = self._transfer_plan(source_track, mesh, source_neutral, units, source_units, align, False)
-        info = SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", len(target),
-                            neutral.vertices)
+        info = self._info(neutral, fps, len(target))
         chunks = self._frames(target, neutral, [label] * len(target), fps, chunk)
         return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
 
@@ -373,16 +377,21 @@ class FaceMotion:
 
 def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
     """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
-    out, labels, t, first = None, [], 0, None
+    out, weights, labels, t, first = None, None, [], 0, None
     for c in chunks:
         if out is None:
             first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
+            if c.blendshapes is not None:
+                weights = np.empty((total, c.blendshapes.shape[1]), dtype=np.float32)
         out[t:t + c.num_frames] = c.vertices
+        if weights is not None:
+            weights[t:t + c.num_frames] = c.blendshapes
         labels += c.labels
         t += c.num_frames
     if first is None or t != total:
         raise InputError(f"internal error: {t} frames produced, {total} expected")
-    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units)
+    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights)
+
 
 def concat(chunks: list[Sequence]) -> Sequence:
     """Join consecutive chunks of one sequence."""

@@ -24,7 +24,9 @@ vertex: ``SPARSE_MM`` + sqrt(3)/2 * scale, checked by the build against :data:`M
 
 from __future__ import annotations
 
+import io
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -174,12 +176,13 @@ class ArkitRig:
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> ArkitRig:
+    def load(cls, path: str | os.PathLike, data: bytes | None = None) -> ArkitRig:
+        """Read a rig file; ``data``: its bytes, already read (and checked against the manifest)."""
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with np.load(path if data is None else io.BytesIO(data), allow_pickle=False) as z:
                 return cls.decode(z, path.name)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ModelError(f"{path} is not a facemotion ARKit rig ({exc}); rebuild the models") from None
 
     def storage_error_mm(self, sparse_mm: float = SPARSE_MM) -> float:

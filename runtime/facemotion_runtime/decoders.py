@@ -25,6 +25,9 @@ A bundle without the section has the ``s2d`` kind only (and no blendshapes).
 
 from __future__ import annotations
 
+import io
+import zipfile
+
 import numpy as np
 
 from .arkit_names import ARKIT_INDEX, ARKIT_NAMES
@@ -187,14 +190,14 @@ class RigDecoder(Decoder):
         return self.weights_from_landmarks(landmark_displacement)
 
 
-def load_linear_map(path) -> np.ndarray:
-    """The (204, 52) map of ``linear.npz``."""
+def load_linear_map(path, data: bytes | None = None) -> np.ndarray:
+    """The (204, 52) map of ``linear.npz`` (``data``: its bytes, already read and checked)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(path if data is None else io.BytesIO(data), allow_pickle=False) as z:
             if str(z["format"]) != LINEAR_FORMAT:
                 raise ModelError(f"{path.name} is in format {z['format']}, this runtime reads {LINEAR_FORMAT}")
             return np.asarray(z["map"], np.float32)
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise ModelError(f"{path} is not a facemotion linear decoder ({exc}); rebuild the models") from None
 
 
@@ -218,6 +221,6 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK) -> 
     if rig is None:
         raise ModelError(f"the '{kind}' decoder needs {RIG_FILE}, which the manifest does not list; rebuild the models")
     if kind == "linear":
-        return LinearDecoder(rig, load_linear_map(bundle.directory / settings.get("file", LINEAR_FILE)),
+        return LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
                              landmarks, settings)
     return RigDecoder(rig, landmarks, settings)

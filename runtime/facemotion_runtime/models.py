@@ -126,12 +126,20 @@ class ModelBundle:
         """The kind the bundle's build measured as the most accurate (``s2d`` for bundles without a rig)."""
         return str(self.decoders["default"])
 
+    def read_model_file(self, name: str, parse):
+        """``parse(path, data)`` of a file the manifest lists, on bytes read once and checked against its
+        size and sha256 there (a file swapped after the bundle opened is refused, not parsed)."""
+        files = self.manifest["files"]
+        if name not in files:
+            raise ModelError(f"{name} is not listed in {MANIFEST}; rebuild the models")
+        return parse(self.directory / name, read_verified(self.directory, name, files[name]))
+
     def arkit_rig(self):
         """The face's 52 ARKit shapes (:class:`~.arkit_rig.ArkitRig`, loaded once), or None without ``rig.npz``."""
         if self._arkit_rig is None and RIG_FILE in self.manifest["files"]:
             from .arkit_rig import ArkitRig
 
-            rig = ArkitRig.load(self.directory / RIG_FILE)
+            rig = self.read_model_file(RIG_FILE, ArkitRig.load)
             dc = self.decoder_contract
             if rig.num_vertices != dc.num_vertices or not np.array_equal(rig.landmarks, dc.landmarks):
                 raise ModelError(f"{RIG_FILE} does not fit the decoder's face ({rig.num_vertices} vertices; "
