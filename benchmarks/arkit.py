@@ -14,8 +14,7 @@ frames, through the runtime's own decoders of the bundle (``facemotion_runtime.d
 * ``s2d_mm`` / ``pca220_mm``: S2D-Dec's and PCA-220's (fitted on the training frames, every 8th) dense
   errors on the same frames; ``kinds``: every kind with both weight sources (dense output, landmarks).
 
-GLB sizes by frame count come from :func:`glb_sizes_by_frames` (a separate slot: the ARKit file writers
-fill it). The picture is ``docs/img/arkit_heldout.png``.
+GLB sizes by frame count come from :func:`glb_sizes_by_frames` (``benchmarks.glb_sizes`` on the same bundle). The picture is ``docs/img/arkit_heldout.png``.
 """
 
 from __future__ import annotations
@@ -35,12 +34,15 @@ PICTURE = REPO / "docs" / "img" / "arkit_heldout.png"
 
 
 # ------------------------------------------------------------------------------ GLB sizes (slot)
-def glb_sizes_by_frames(fm) -> dict | None:
-    """GLB sizes and errors by frame count (30, 300, 3,000): provided by the ARKit file writers.
+GLB_FRAMES = (30, 88, 300, 3000)
 
-    Returns ``{"frames": {...}}`` or None while no ARKit/compact writer exists in this checkout.
-    """
-    return None
+
+def glb_sizes_by_frames(fm) -> dict | None:
+    """GLB sizes and errors by frame count on the measured bundle (:func:`benchmarks.glb_sizes.measure_glb_sizes`:
+    the per-frame layout against the compact basis, plain and quantized, each file read back)."""
+    from .glb_sizes import measure_glb_sizes
+
+    return measure_glb_sizes(GLB_FRAMES, models=fm.bundle.directory)
 
 
 # ------------------------------------------------------------------------------------- measuring

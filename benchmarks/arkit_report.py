@@ -120,8 +120,20 @@ def write_doc(res: dict, path: Path, picture_path: Path) -> Path:
           "kind solves (colour: per-vertex error). Bottom: S2D-Dec. Below: the solved against the true weights "
           "of the first frame.*", ""]
     glb = res.get("glb")
-    L += ["## GLB sizes by frame count", "",
-          "Not measured in this run (the ARKit file writers provide `benchmarks.arkit.glb_sizes_by_frames`)."
-          if not glb else "```json\n" + __import__("json").dumps(glb, indent=1) + "\n```", ""]
+    L += ["## GLB sizes by frame count", ""]
+    if not glb:
+        L += ["Not measured in this run.", ""]
+    else:
+        L += ["The dense sequence of the default kind written three ways (`benchmarks.glb_sizes`, each file read "
+              "back): one morph target per frame (`glb-frames`, the earlier writer), the compact basis, and the "
+              "compact basis with `KHR_mesh_quantization` (the default `.glb`). Error: the largest per-vertex "
+              "distance to the dense frames.", "",
+              "| frames | per frame (MB) | compact (MB, rank, max mm) | quantized (MB, rank, max mm) | ratio |",
+              "|---:|---:|---:|---:|---:|"]
+        for r in glb["rows"]:
+            L.append(f"| {r['frames']} | {r['today_bytes'] / 1e6:.2f} | {r['compact_bytes'] / 1e6:.2f}, "
+                     f"{r['compact_rank']}, {r['compact_max_error_mm']:.3f} | {r['compact_q_bytes'] / 1e6:.2f}, "
+                     f"{r['compact_q_rank']}, {r['compact_q_max_error_mm']:.3f} | {r['compact_q_ratio']:.1f}x |")
+        L.append("")
     path.write_text("\n".join(L))
     return path

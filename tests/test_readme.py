@@ -70,7 +70,16 @@ NAMES: dict[str, Callable[[Path], object]] = {
     "source_landmark_track": lambda tmp: _bundled().landmark_track(["neutral", "high_smile"], seed=0)[0],
     "my_68_indices": lambda tmp: _coma_standin(tmp)[1],
 }
+def _write_character(name: str) -> Callable[[Path], None]:
+    """A character .glb with the 52 ARKit shapes as named morph targets (the bundled face's)."""
+    def write(tmp: Path) -> None:
+        _bundled().generate_to(tmp / name, ["neutral", "happy"], frames=3, format="arkit-glb")
+
+    return write
+
+
 INPUT_FILES: dict[str, Callable[[Path], None]] = {
+    "avatar.glb": _write_character("avatar.glb"),
     "my_neutral.obj": _write_face("my_neutral.obj"),
     "target_neutral.obj": _write_face("target_neutral.obj", scale=1.05),
 }

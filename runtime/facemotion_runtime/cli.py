@@ -34,6 +34,8 @@ EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + SIGINT, 128 + SIGTERM
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", type=Path, default=None, help="models folder (default: the bundled models)")
     p.add_argument("--threads", type=int, default=None, help="decoder runs at once, one CPU thread each (default: usable CPUs)")
+    p.add_argument("--decoder", choices=["s2d", "linear", "rig"], default=None,
+                   help="decoder kind of the bundle (default: the one its build measured most accurate)")
 
 
 def _output(p: argparse.ArgumentParser) -> None:
@@ -112,7 +114,7 @@ def _retarget(args: argparse.Namespace) -> None:
     else:
         from .api import FaceMotion
 
-        fm = FaceMotion.load(args.models, threads=args.threads)
+        fm = FaceMotion.load(args.models, threads=args.threads, decoder=args.decoder)
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
         seq = fm.generate(labels, seed=args.seed, frames=args.frames, fps=args.fps or 30.0)
         weights, fps = getattr(seq, "blendshapes", None), seq.fps
@@ -172,7 +174,7 @@ def run(args: argparse.Namespace) -> None:
         _check_outputs(args)
     from .api import FaceMotion
 
-    fm = FaceMotion.load(args.models, threads=args.threads)
+    fm = FaceMotion.load(args.models, threads=args.threads, decoder=args.decoder)
     if args.command == "labels":
         print("\n".join(fm.labels))
         return
