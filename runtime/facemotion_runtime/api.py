@@ -29,6 +29,7 @@ import numpy as np
 from . import sphere
 from ._atomic import _parent_ready
 from .errors import InputError, OutputError
+from .fitted import FittedFace, FittedTemplate, is_fitted_path, output_topology
 from .mesh_io import Mesh, check_topology, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
@@ -99,16 +100,38 @@ class FaceMotion:
 
     # ----------------------------------------------------------------------------------------- inputs
     def neutral(self, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm") -> Mesh:
-        """The neutral face to animate, in mm, checked against the decoder's topology."""
+        """The neutral face to animate, in mm, checked against the decoder's topology.
+
+        A :class:`~.fitted.FittedFace` (or its ``.fit.npz``) gives its fitted template, whose frames are
+        mapped to the user's mesh as they are produced (see :meth:`fit`).
+        """
         scale = unit_scale(units)
         if mesh is None:
             return self.face
+        if isinstance(mesh, FittedTemplate):
+            return mesh
+        if isinstance(mesh, FittedFace) or is_fitted_path(mesh):  # a fitted face: animate its template
+            fitted = mesh if isinstance(mesh, FittedFace) else FittedFace.load(mesh)
+            return fitted.template_mesh(self.face.faces)
         m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
         vertices = finite(m.vertices, "mesh vertices", (3,))
         dc = self.bundle.decoder_contract
         check_topology(m, dc.num_vertices, dc.topology_hash, what=f"mesh {mesh}" if not isinstance(mesh, Mesh)
                        else "the mesh")
         return Mesh(vertices * scale, np.asarray(m.faces))
+
+    def fit(self, mesh: str | os.PathLike | Mesh, landmarks=None, *, units: str = "mm",
+            progress: bool = False) -> FittedFace:
+        """Register the bundled face onto ``mesh`` (any topology) for animating it (needs the ``[fit]`` extra).
+
+        ``landmarks``: 68 vertex indices of ``mesh`` or 68 points (Multi-PIE order; an array or a
+        .json/.npy/.txt file); without them the alignment is automatic and warns when unsure. The result
+        is accepted wherever a mesh is (``mesh=``) and outputs are in the mesh's own topology.
+        """
+        from .fit import fit_face
+
+        return fit_face(self.face, self.landmark_indices, mesh, landmarks, units_scale=unit_scale(units),
+                        progress=progress)
 
     def _label_ids(self, labels: Seq[str]) -> np.ndarray:
         if isinstance(labels, str):
@@ -175,10 +198,13 @@ class FaceMotion:
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:
         lm = neutral.vertices[self.landmark_indices]
+        fitted = getattr(neutral, "fitted", None)  # a fitted face: each chunk is mapped to the user's mesh
+        _, faces, out_lm = output_topology(neutral)
         for i in range(0, len(track), chunk):
             d = self.decode(track[i:i + chunk] - lm, self.decode_chunk)
-            yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
-                           labels[i:i + chunk], fps)
+            v = displace(neutral.vertices, d)
+            yield Sequence(v if fitted is None else fitted.map(v), faces,
+                           self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps)
 
     # ---------------------------------------------------------------------------------------- public
     def generate_chunks(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None,
@@ -220,8 +246,9 @@ class FaceMotion:
             from .gltf import GlbWriter
 
             bar = progress_bar(len(track), progress, f"writing {Path(path).name}")
-            with GlbWriter(path, neutral.faces, base=neutral.vertices, fps=fps, units="mm",
-                           landmark_indices=self.landmark_indices) as writer:
+            base, faces, out_lm = output_topology(neutral)
+            with GlbWriter(path, faces, base=base, fps=fps, units="mm",
+                           landmark_indices=self.landmark_indices if out_lm is None else out_lm) as writer:
                 for c in chunks:
                     writer.add(c.vertices, c.labels)
                     bar.update(c.num_frames)

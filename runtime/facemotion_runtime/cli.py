@@ -5,6 +5,10 @@
     facemotion generate --sequence neutral,bareteeth,eyebrow --out OUT [--mesh M] [--units mm] [--models DIR]
                         [--seed N] [--frames F] [--fps R] [--threads T] [--format obj|ply] [--preview P.gif|P.png]
     facemotion transfer --source TRACK.npz|FOLDER --out OUT [--mesh M] [--source-units mm] [--fps R]
+    facemotion fit --mesh my_head.obj [--landmarks LM.json] [--units mm] --out my_head.fit.npz
+
+``--mesh`` of generate/transfer is a mesh in the model topology or a fitted face (``.fit.npz``, any
+topology: outputs are then in that mesh's own vertices and faces).
 
 ``OUT`` is a ``.glb``, a ``.npz`` or a folder of per-frame meshes (``--format``, default obj). Every
 user error (:class:`~facemotion_runtime.errors.FaceMotionError`) prints one line on stderr and exits with
@@ -33,7 +37,8 @@ def _common(p: argparse.ArgumentParser) -> None:
 def _output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output .glb, .npz, or a folder of frames")
     p.add_argument("--format", choices=["obj", "ply"], default=None, help="frame format for a folder output")
-    p.add_argument("--mesh", type=Path, default=None, help="neutral mesh (.obj/.ply) in the model topology")
+    p.add_argument("--mesh", type=Path, default=None, help="neutral mesh (.obj/.ply) in the model topology, or a fitted face "
+                   "(.fit.npz from facemotion fit) of any topology")
     p.add_argument("--units", choices=["mm", "cm", "m"], default="mm", help="units of --mesh (default mm)")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--preview", type=Path, default=None, help="also render a preview: .gif or .png sheet")
@@ -58,6 +63,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--source", type=Path, required=True, help="track .npz or folder of source frames")
     p.add_argument("--source-units", choices=["mm", "cm", "m"], default="mm")
     p.add_argument("--no-align", action="store_true", help="do not rotate the source onto the target")
+    p = sub.add_parser("fit", help="fit the bundled face to your own mesh (any topology) for animating it")
+    _common(p)
+    p.add_argument("--mesh", type=Path, required=True, help="your neutral head/face mesh (.obj/.ply)")
+    p.add_argument("--landmarks", type=Path, default=None,
+                   help="68 Multi-PIE landmarks: vertex indices or x y z points (.json/.npy/.txt)")
+    p.add_argument("--units", choices=["mm", "cm", "m"], default="mm", help="units of --mesh (default mm)")
+    p.add_argument("--out", type=Path, required=True, help="the fitted face to write (.fit.npz)")
     return ap
 
 
@@ -105,12 +117,35 @@ def _check_preview(path: Path | None) -> None:
         raise InputError(f"--preview {path}: use a .gif (animation) or .png (contact sheet) path")
 
 
+def _fit(fm, args: argparse.Namespace) -> None:
+    import warnings
+
+    from .fitted import SUFFIX
+
+    if not str(args.out).lower().endswith(".npz"):
+        raise InputError(f"--out {args.out}: a fitted face is written as {SUFFIX} (e.g. my_head{SUFFIX})")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fitted = fm.fit(args.mesh, args.landmarks, units=args.units, progress=True)
+    for w in caught:
+        print(f"facemotion: warning: {w.message}", file=sys.stderr)
+    fitted.save(args.out)
+    r = fitted.report
+    print(f"fitted {fitted.num_vertices} vertices ({r['alignment']} alignment) in {r['fit_seconds']:.1f} s; "
+          f"mesh to fitted face: mean {r['mesh_to_template_mm']['mean']:.2f} mm, "
+          f"p95 {r['mesh_to_template_mm']['p95']:.2f} mm", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> None:
     from .api import FaceMotion
 
     if args.command == "info":
         return _info(args.models)
     fm = FaceMotion.load(args.models, threads=args.threads)
+    if args.command == "fit":
+        _fit(fm, args)
+        print(f"wrote {args.out}", file=sys.stderr)
+        return
     if args.command == "labels":
         print("\n".join(fm.labels))
         return

@@ -33,3 +33,7 @@ class OutputError(FaceMotionError):
 
 class InputError(FaceMotionError):
     """An array argument has the wrong shape or holds NaN/inf."""
+
+
+class FitError(FaceMotionError):
+    """A mesh cannot be fitted: not a face, not a surface, or landmarks that do not fit it."""

@@ -1,0 +1,165 @@
+"""The similarity that brings the template onto a user's mesh: from 68 landmarks, or found automatically.
+
+* :func:`umeyama`: the least-squares similarity (scale, rotation, translation) between point sets;
+* :func:`read_landmarks`: 68 vertex indices (Multi-PIE order) or 68 points, from .json/.npy/.txt;
+* :func:`auto_align`: no landmarks: a similarity ICP from 24 start rotations (user points onto the
+  template, trimmed, so a cropped or holed mesh still aligns); the best is *unsure* when its fit is loose
+  or a clearly different rotation fits about as well, and the caller says so.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from itertools import permutations, product
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+NUM_LANDMARKS = 68
+SAMPLE_POINTS = 3000  # user points used by the automatic alignment
+ICP_ITERATIONS = 25
+TRIM = 0.8  # fraction of closest pairs kept by each ICP step
+UNSURE_RESIDUAL = 0.01  # median residual / template size above which an alignment is unsure
+UNSURE_GAP = 1.25  # a distinct rotation whose residual is within this factor of the best makes it unsure
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """``x -> scale * x @ rotation.T + translation``."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(points) @ self.rotation.T + self.translation
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> Similarity:
+    """The similarity minimising sum w |s R source + t - target|^2 (Umeyama 1991), reflections excluded."""
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    mu_s, mu_t = w @ source, w @ target
+    a, b = source - mu_s, target - mu_t
+    cov = (b * w[:, None]).T @ a
+    u, sig, vt = np.linalg.svd(cov)
+    d = np.ones(3)
+    d[2] = np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0
+    rotation = u @ np.diag(d) @ vt
+    var = float(w @ (a**2).sum(1))
+    scale = float((sig * d).sum() / var) if var > 0 else 1.0
+    return Similarity(scale, rotation, mu_t - scale * rotation @ mu_s)
+
+
+def read_landmarks(path: str | os.PathLike, num_vertices: int) -> np.ndarray:
+    """68 landmarks from a file: int indices (68,) into the mesh, or points (68, 3) in the mesh's units."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"landmarks file {path} does not exist; give a .json/.npy/.txt of 68 indices or points")
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(path.read_text())
+            if isinstance(data, dict):
+                key = next((k for k in ("multi_pie_68", "landmarks", "indices", "points") if k in data), None)
+                if key is None:
+                    raise InputError(f"{path}: a landmarks JSON object needs a 'landmarks' (or 'indices', "
+                                     "'points', 'multi_pie_68') entry")
+                data = data[key]
+            values = np.asarray(data)
+        elif path.suffix.lower() == ".npy":
+            values = np.load(path, allow_pickle=False)
+        else:
+            values = np.loadtxt(path, ndmin=1)
+    except (ValueError, OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path} could not be read as landmarks ({exc}); give 68 indices or 68 x y z rows") from None
+    return check_landmarks(values, num_vertices, str(path))
+
+
+def check_landmarks(values, num_vertices: int, where: str = "landmarks") -> np.ndarray:
+    """Validate landmarks: (68,) integer vertex indices in range, or (68, 3) finite points."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iuf":
+        raise InputError(f"{where}: landmarks must be numbers (68 vertex indices or 68 x y z points)")
+    if a.ndim == 2 and a.shape[1] == 1:
+        a = a[:, 0]
+    if len(a) != NUM_LANDMARKS or a.ndim not in (1, 2) or (a.ndim == 2 and a.shape[1] != 3):
+        raise InputError(f"{where}: need {NUM_LANDMARKS} landmarks (Multi-PIE order), as indices (68,) or "
+                         f"points (68, 3); got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{where}: landmarks hold NaN or inf values")
+    if a.ndim == 2:
+        return a.astype(np.float64)
+    if not np.all(a == np.round(a)):
+        raise InputError(f"{where}: landmark indices must be whole numbers (vertex indices)")
+    a = a.astype(np.int64)
+    bad = a[(a < 0) | (a >= num_vertices)]
+    if len(bad):
+        raise InputError(f"{where}: landmark indices {bad[:5].tolist()} are outside the mesh's {num_vertices} "
+                         "vertices (0-based); check that they belong to this mesh")
+    if len(np.unique(a)) < NUM_LANDMARKS:
+        raise InputError(f"{where}: landmark indices repeat; give 68 distinct vertices in Multi-PIE order")
+    return a
+
+
+def _start_rotations() -> list[np.ndarray]:
+    """The 24 rotations of the cube group."""
+    out = []
+    for perm in permutations(range(3)):
+        for signs in product((1.0, -1.0), repeat=3):
+            r = np.zeros((3, 3))
+            r[np.arange(3), perm] = signs
+            if np.linalg.det(r) > 0:
+                out.append(r)
+    return out
+
+
+@dataclass(frozen=True)
+class AutoAlignment:
+    """The chosen similarity (template -> user), its relative residual, and whether it is unsure."""
+
+    similarity: Similarity
+    residual: float  # median distance user point -> template, / template size
+    runner_up: float  # the best residual among clearly different rotations
+    unsure: bool
+    inliers: float  # fraction of user points within 2 % of the template size
+
+
+def auto_align(template: np.ndarray, user_points: np.ndarray, seed: int = 0) -> AutoAlignment:
+    """Find the similarity template -> user without landmarks (see the module docstring)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    pts = user_points[rng.choice(len(user_points), min(SAMPLE_POINTS, len(user_points)), replace=False)]
+    tree = cKDTree(template)
+    size = float(np.linalg.norm(template.max(0) - template.min(0)))
+    t_mu, u_mu = template.mean(0), pts.mean(0)
+    t_rms = np.sqrt(((template - t_mu) ** 2).sum(1).mean())
+    u_rms = np.sqrt(((pts - u_mu) ** 2).sum(1).mean())
+    results = []
+    for r0 in _start_rotations():
+        # inverse map user -> template: y = s R (p - u_mu) + t_mu
+        s, rot, t = t_rms / u_rms, r0, t_mu - (t_rms / u_rms) * r0 @ u_mu
+        for _ in range(ICP_ITERATIONS):
+            q = s * pts @ rot.T + t
+            d, idx = tree.query(q)
+            keep = d <= np.quantile(d, TRIM)
+            sim = umeyama(pts[keep], template[idx[keep]])
+            s, rot, t = sim.scale, sim.rotation, sim.translation
+        d, _ = tree.query(s * pts @ rot.T + t)
+        results.append((float(np.median(d)) / size, s, rot, t, float((d < 0.02 * size).mean())))
+    results.sort(key=lambda r: r[0])
+    best = results[0]
+    distinct = [r for r in results[1:] if _angle(r[2], best[2]) > np.radians(30)]
+    runner = distinct[0][0] if distinct else np.inf
+    # invert: template -> user is x -> (R^T (x - t)) / s
+    inv = Similarity(1.0 / best[1], best[2].T, -(best[2].T @ best[3]) / best[1])
+    unsure = best[0] > UNSURE_RESIDUAL or runner < UNSURE_GAP * best[0]
+    return AutoAlignment(inv, best[0], runner, bool(unsure), best[4])
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1.0, 1.0)))
