@@ -88,7 +88,7 @@ def register(vertices: np.ndarray, faces: np.ndarray, target: Surface, landmarks
     for alpha, beta, iterations in schedule:
         for _ in range(iterations):
             x = x0 + u
-            hits = target.nearest(x)
+            hits = target.nearest_fast(x)
             normals = vertex_normals(x, faces)
             cos = np.einsum("ij,ij->i", normals, target.face_normals[hits.triangles])
             direction = x - hits.points
@@ -106,5 +106,5 @@ def register(vertices: np.ndarray, faces: np.ndarray, target: Surface, landmarks
             if progress is not None:
                 progress(done, total)
     x = x0 + u
-    hits = target.nearest(x)
+    hits = target.nearest_fast(x)
     return Registration(x, hits.distances, ok)

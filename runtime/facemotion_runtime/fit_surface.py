@@ -1,7 +1,10 @@
 """Closest points on a triangle surface: triangle, barycentric weights, point (the ``[fit]`` extra).
 
-A thin layer over trimesh's exact ``proximity.closest_point`` (an r-tree of the triangles; ``rtree`` is in
-the ``[fit]`` extra), adding the barycentric weights, face normals and boundary tests the fitting needs.
+Two queries: :meth:`Surface.nearest`, exact, through trimesh's ``proximity.closest_point`` (an r-tree of
+the triangles; ``rtree`` is in the ``[fit]`` extra), for the final correspondence; and
+:meth:`Surface.nearest_fast`, for the registration's many iterations: the triangles around the
+:data:`CANDIDATES` nearest vertices (scipy's cKDTree) tested exactly (:func:`closest_on_triangles`),
+which is the exact closest point wherever the query is nearer the surface than its triangles are long.
 """
 
 from __future__ import annotations
@@ -9,6 +12,48 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+CANDIDATES = 3  # nearest vertices whose triangles nearest_fast tests
+
+
+def closest_on_triangles(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Barycentric weights (n, 3) of the closest point of triangle (a, b, c) to each point (Ericson 5.1.5)."""
+    ab, ac = b - a, c - a
+    ap, bp, cp = points - a, points - b, points - c
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom
+        t_ab, t_ac = d1 / (d1 - d3), d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    out = np.stack([1 - v - w, v, w], axis=1)
+    zero = np.zeros_like(t_ab)
+    regions = [  # (mask, weights); the masks are disjoint Voronoi regions, the interior is the default
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), (1 - t_ab, t_ab, zero)),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), (1 - t_ac, zero, t_ac)),
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), (zero, 1 - t_bc, t_bc)),
+        ((d1 <= 0) & (d2 <= 0), (zero + 1, zero, zero)),
+        ((d3 >= 0) & (d4 <= d3), (zero, zero + 1, zero)),
+        ((d6 >= 0) & (d5 <= d6), (zero, zero, zero + 1)),
+    ]
+    for mask, weights in regions:
+        out[mask] = np.stack(weights, axis=1)[mask]
+    out[~np.all(np.isfinite(out), axis=1)] = (1.0, 0.0, 0.0)  # degenerate triangles
+    return out
+
+
+def vertex_faces(faces: np.ndarray, num_vertices: int) -> np.ndarray:
+    """The triangles around each vertex, padded with -1: (num_vertices, max valence)."""
+    flat = faces.ravel()
+    order = np.argsort(flat, kind="stable")
+    counts = np.bincount(flat, minlength=num_vertices)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = np.full((num_vertices, max(1, int(counts.max(initial=1)))), -1, dtype=np.int64)
+    out[flat[order], np.arange(len(flat)) - np.repeat(start, counts)] = order // 3
+    return out
 
 
 @dataclass
@@ -38,6 +83,27 @@ class Surface:
         _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
         #: triangles with an edge on the boundary (a hole, a crop)
         self.boundary_faces = (counts[inverse.ravel()] == 1).reshape(-1, 3).any(axis=1)
+        self._tree = self._around = None
+
+    def nearest_fast(self, points: np.ndarray) -> Hits:
+        """Closest points among the triangles around the nearest vertices (see the module docstring)."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.vertices)
+            self._around = vertex_faces(self.faces, len(self.vertices))
+        points = np.asarray(points, dtype=np.float64)
+        _, nn = self._tree.query(points, k=min(CANDIDATES, len(self.vertices)))
+        cand = self._around[nn.reshape(len(points), -1)].reshape(len(points), -1)
+        rows, cols = np.nonzero(cand >= 0)
+        tri = cand[rows, cols]
+        corners = self.vertices[self.faces[tri]]
+        bary = closest_on_triangles(points[rows], corners[:, 0], corners[:, 1], corners[:, 2])
+        q = np.einsum("ij,ijk->ik", bary, corners)
+        d2 = ((points[rows] - q) ** 2).sum(1)
+        order = np.lexsort((d2, rows))  # per point, the closest candidate first
+        first = order[np.concatenate([[True], rows[order][1:] != rows[order][:-1]])]
+        return Hits(q[first], tri[first], bary[first], np.sqrt(d2[first]))
 
     def nearest(self, points: np.ndarray, normals: np.ndarray | None = None) -> Hits:
         """The closest surface point of each of ``points`` (n, 3).

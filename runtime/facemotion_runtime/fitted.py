@@ -90,7 +90,8 @@ class FittedFace:
         out += f[..., c[:, 1], :] * w[:, 1:2]
         out += f[..., c[:, 2], :] * w[:, 2:3]
         out += self.offsets.astype(f.dtype, copy=False)
-        out = out @ self.rotation.T.astype(f.dtype, copy=False)
+        if not np.array_equal(self.rotation, np.eye(3)):
+            out = np.einsum("...k,jk->...j", out, self.rotation.astype(f.dtype, copy=False))
         out += self.translation.astype(f.dtype, copy=False)
         return out
 
