@@ -140,15 +140,15 @@ def fit_face(template: Mesh, landmark_indices: np.ndarray, mesh: str | os.PathLi
         sim = landmark_similarity(tv[tlm], user_lm)
         report["alignment"] = "landmark indices" if lm.ndim == 1 else "landmark points"
     else:
-        auto = auto_align(tv, user.vertices[used])
+        auto = auto_align(tv, np.asarray(template.faces), user.vertices, user.fit_faces, tlm)
         sim = auto.similarity
         report.update(alignment="automatic", alignment_residual=auto.residual, runner_up=auto.runner_up,
                       unsure=auto.unsure)
         if auto.unsure and auto.inliers >= FACE_INLIERS:
             warnings.warn(
                 f"the automatic alignment is unsure (residual {100 * auto.residual:.1f} % of the face size, "
-                f"another orientation {auto.runner_up / max(auto.residual, 1e-12):.2f}x as good); check the "
-                "result, or give 68 landmarks: --landmarks FILE (68 vertex indices or x y z points, "
+                f"the next orientation's is {auto.runner_up / max(auto.residual, 1e-12):.2f}x as large); check "
+                "the result, or give 68 landmarks: --landmarks FILE (68 vertex indices or x y z points, "
                 "Multi-PIE order)", FitWarning, stacklevel=3)
     # work in the template's frame (the models animate in it): the user's mesh rotated and moved onto
     # the template, keeping its own size; outputs are rotated back by the FittedFace

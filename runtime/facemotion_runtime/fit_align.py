@@ -2,9 +2,10 @@
 
 * :func:`umeyama`: the least-squares similarity (scale, rotation, translation) between point sets;
 * :func:`read_landmarks`: 68 vertex indices (Multi-PIE order) or 68 points, from .json/.npy/.txt;
-* :func:`auto_align`: no landmarks: a similarity ICP from 24 start rotations (user points onto the
-  template, trimmed, so a cropped or holed mesh still aligns); the best is *unsure* when its fit is loose
-  or a clearly different rotation fits about as well, and the caller says so.
+* :func:`auto_align`: no landmarks: a similarity ICP from 48 start rotations (the cube group, alone and
+  after a principal-axes alignment; user points onto the template, trimmed, so a cropped or holed mesh
+  still aligns), the best refined on the face proper; it is *unsure* when its fit is loose or a clearly
+  different rotation fits about as well, and the caller says so.
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ import numpy as np
 from .errors import InputError
 
 NUM_LANDMARKS = 68
-SAMPLE_POINTS = 3000  # user points used by the automatic alignment
-ICP_ITERATIONS = 25
+SAMPLE_POINTS = 3000  # user surface points used by the automatic alignment
+FACE_RADIUS = 1.3
+TEMPLATE_SAMPLES = 20000  # template surface points they are matched to (with the template's vertices)
+ICP_ITERATIONS = 20
 TRIM = 0.8  # fraction of closest pairs kept by each ICP step
 UNSURE_RESIDUAL = 0.01  # median residual / template size above which an alignment is unsure
 UNSURE_GAP = 1.25  # a distinct rotation whose residual is within this factor of the best makes it unsure
@@ -128,37 +131,84 @@ class AutoAlignment:
     inliers: float  # fraction of user points within 2 % of the template size
 
 
-def auto_align(template: np.ndarray, user_points: np.ndarray, seed: int = 0) -> AutoAlignment:
-    """Find the similarity template -> user without landmarks (see the module docstring)."""
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` points spread uniformly by area over a triangle mesh (so sampling does not follow meshing)."""
+    rng = np.random.default_rng(seed)
+    tri = vertices[faces]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(faces), count, p=area / area.sum())
+    r = rng.random((count, 2))
+    flip = r.sum(1) > 1
+    r[flip] = 1 - r[flip]
+    t = tri[pick]
+    return t[:, 0] + r[:, :1] * (t[:, 1] - t[:, 0]) + r[:, 1:] * (t[:, 2] - t[:, 0])
+
+
+def face_region(template: np.ndarray, faces: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """The template triangles of the face proper: within :data:`FACE_RADIUS` x the landmarks' radius of their centre."""
+    centre, radius = _region_ball(template, landmarks)
+    return faces[np.linalg.norm(template[faces].mean(1) - centre, axis=1) < radius]
+
+
+def _icp(pts, points, tree, s, rot, t, iterations, allowed=None):
+    """Trimmed similarity ICP of ``pts`` onto ``points`` (KD-tree ``tree``); ``allowed`` masks usable targets."""
+    for _ in range(iterations):
+        d, idx = tree.query(s * pts @ rot.T + t)
+        ok = np.ones(len(d), bool) if allowed is None else allowed[idx]
+        keep = ok & (d <= np.quantile(d[ok], TRIM)) if ok.any() else d <= np.quantile(d, TRIM)
+        sim = umeyama(pts[keep], points[idx[keep]])
+        s, rot, t = sim.scale, sim.rotation, sim.translation
+    return s, rot, t
+
+
+def auto_align(template: np.ndarray, template_faces: np.ndarray, user: np.ndarray, user_faces: np.ndarray,
+               landmarks: np.ndarray | None = None, seed: int = 0) -> AutoAlignment:
+    """Find the similarity template -> user without landmarks (see the module docstring).
+
+    Surface samples of both (so sampling does not follow meshing); each start rotation runs a trimmed
+    ICP onto the whole template; with the template's ``landmarks``, the best starts are then refined on
+    the face proper (:func:`face_region`), since heads differ most at the neck and the back.
+    """
     from scipy.spatial import cKDTree
 
-    rng = np.random.default_rng(seed)
-    pts = user_points[rng.choice(len(user_points), min(SAMPLE_POINTS, len(user_points)), replace=False)]
-    tree = cKDTree(template)
+    pts = surface_samples(user, user_faces, SAMPLE_POINTS, seed)
+    points = np.concatenate([template, surface_samples(template, template_faces, TEMPLATE_SAMPLES, seed)])
     size = float(np.linalg.norm(template.max(0) - template.min(0)))
-    t_mu, u_mu = template.mean(0), pts.mean(0)
-    t_rms = np.sqrt(((template - t_mu) ** 2).sum(1).mean())
-    u_rms = np.sqrt(((pts - u_mu) ** 2).sum(1).mean())
+    tree = cKDTree(points)
+    t_mu, u_mu = points.mean(0), pts.mean(0)
+    scale0 = np.sqrt(((points - t_mu) ** 2).sum(1).mean() / ((pts - u_mu) ** 2).sum(1).mean())
+    # starts: the 24 cube rotations, and the same composed with the principal-axes alignment
+    _, _, ut = np.linalg.svd(pts - u_mu, full_matrices=False)
+    _, _, tt = np.linalg.svd(points - t_mu, full_matrices=False)
+    pca = tt.T @ ut
+    pca = pca if np.linalg.det(pca) > 0 else tt.T @ np.diag([1.0, 1.0, -1.0]) @ ut
+    starts = _start_rotations()
+    starts += [tt.T @ c @ tt @ pca for c in starts]
     results = []
-    for r0 in _start_rotations():
-        # inverse map user -> template: y = s R (p - u_mu) + t_mu
-        s, rot, t = t_rms / u_rms, r0, t_mu - (t_rms / u_rms) * r0 @ u_mu
-        for _ in range(ICP_ITERATIONS):
-            q = s * pts @ rot.T + t
-            d, idx = tree.query(q)
-            keep = d <= np.quantile(d, TRIM)
-            sim = umeyama(pts[keep], template[idx[keep]])
-            s, rot, t = sim.scale, sim.rotation, sim.translation
+    for r0 in starts:  # user -> template: y = s R p + t
+        s, rot, t = _icp(pts, points, tree, scale0, r0, t_mu - scale0 * r0 @ u_mu, ICP_ITERATIONS)
         d, _ = tree.query(s * pts @ rot.T + t)
-        results.append((float(np.median(d)) / size, s, rot, t, float((d < 0.02 * size).mean())))
+        results.append([float(np.median(d)) / size, s, rot, t])
     results.sort(key=lambda r: r[0])
     best = results[0]
     distinct = [r for r in results[1:] if _angle(r[2], best[2]) > np.radians(30)]
     runner = distinct[0][0] if distinct else np.inf
+    if landmarks is not None:
+        centre, radius = _region_ball(template, landmarks)
+        allowed = np.linalg.norm(points - centre, axis=1) < radius  # the face proper
+        best[1:] = _icp(pts, points, tree, *best[1:], ICP_ITERATIONS, allowed)
+    d, _ = tree.query(best[1] * pts @ best[2].T + best[3])
+    inliers = float((d < 0.02 * size).mean())
     # invert: template -> user is x -> (R^T (x - t)) / s
     inv = Similarity(1.0 / best[1], best[2].T, -(best[2].T @ best[3]) / best[1])
     unsure = best[0] > UNSURE_RESIDUAL or runner < UNSURE_GAP * best[0]
-    return AutoAlignment(inv, best[0], runner, bool(unsure), best[4])
+    return AutoAlignment(inv, best[0], runner, bool(unsure), inliers)
+
+
+def _region_ball(template: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, float]:
+    lm = template[landmarks]
+    centre = lm.mean(0)
+    return centre, FACE_RADIUS * float(np.linalg.norm(lm - centre, axis=1).max())
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
