@@ -25,6 +25,8 @@ SAMPLE_POINTS = 3000  # user surface points used by the automatic alignment
 FACE_RADIUS = 1.3
 TEMPLATE_SAMPLES = 20000  # template surface points they are matched to (with the template's vertices)
 ICP_ITERATIONS = 20
+COARSE_POINTS, COARSE_ITERATIONS = 800, 12  # every start runs this cheaper ICP first
+REFINED = 4  # the best coarse starts run the full ICP
 TRIM = 0.8  # fraction of closest pairs kept by each ICP step
 UNSURE_RESIDUAL = 0.01  # median residual / template size above which an alignment is unsure
 UNSURE_GAP = 1.25  # a distinct rotation whose residual is within this factor of the best makes it unsure
@@ -184,12 +186,17 @@ def auto_align(template: np.ndarray, template_faces: np.ndarray, user: np.ndarra
     pca = pca if np.linalg.det(pca) > 0 else tt.T @ np.diag([1.0, 1.0, -1.0]) @ ut
     starts = _start_rotations()
     starts += [tt.T @ c @ tt @ pca for c in starts]
+    coarse = pts[:COARSE_POINTS]  # the samples are in random order
     results = []
-    for r0 in starts:  # user -> template: y = s R p + t
-        s, rot, t = _icp(pts, points, tree, scale0, r0, t_mu - scale0 * r0 @ u_mu, ICP_ITERATIONS)
-        d, _ = tree.query(s * pts @ rot.T + t)
+    for r0 in starts:  # user -> template: y = s R p + t; coarse, then the best few in full
+        s, rot, t = _icp(coarse, points, tree, scale0, r0, t_mu - scale0 * r0 @ u_mu, COARSE_ITERATIONS)
+        d, _ = tree.query(s * coarse @ rot.T + t)
         results.append([float(np.median(d)) / size, s, rot, t])
     results.sort(key=lambda r: r[0])
+    for r in results[:REFINED]:
+        r[1:] = _icp(pts, points, tree, *r[1:], ICP_ITERATIONS)
+        r[0] = float(np.median(tree.query(r[1] * pts @ r[2].T + r[3])[0])) / size
+    results[:REFINED] = sorted(results[:REFINED], key=lambda r: r[0])
     best = results[0]
     distinct = [r for r in results[1:] if _angle(r[2], best[2]) > np.radians(30)]
     runner = distinct[0][0] if distinct else np.inf

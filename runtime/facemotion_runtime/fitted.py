@@ -83,17 +83,36 @@ class FittedFace:
         return FittedTemplate(self.template, np.asarray(faces), fitted=self)
 
     def map(self, template_frames: np.ndarray) -> np.ndarray:
-        """Template frames (T, N, 3) or (N, 3) -> the user's vertices (T, M, 3) or (M, 3): one gather-and-blend."""
+        """Template frames (T, N, 3) or (N, 3) -> the user's vertices (T, M, 3) or (M, 3): one gather-and-blend.
+
+        The rotation back to the user's frame is applied to whichever side is smaller (the template
+        frames or the result); the gathers are flat row takes, the fastest numpy form measured.
+        """
         f = np.asarray(template_frames)
-        c, w = self.corners, self.weights.astype(f.dtype, copy=False)
-        out = f[..., c[:, 0], :] * w[:, 0:1]
-        out += f[..., c[:, 1], :] * w[:, 1:2]
-        out += f[..., c[:, 2], :] * w[:, 2:3]
-        out += self.offsets.astype(f.dtype, copy=False)
-        if not np.array_equal(self.rotation, np.eye(3)):
-            out = np.einsum("...k,jk->...j", out, self.rotation.astype(f.dtype, copy=False))
+        single = f.ndim == 2
+        f = f[None] if single else f
+        t, n = f.shape[0], f.shape[1]
+        rot = None if np.array_equal(self.rotation, np.eye(3)) else self.rotation.astype(f.dtype, copy=False)
+        rotate_first = rot is not None and n <= self.num_vertices
+        if rotate_first:
+            f = np.einsum("tnk,jk->tnj", f, rot)
+        flat, base = f.reshape(t * n, 3), (np.arange(t) * n)[:, None]
+        w = self.weights.astype(f.dtype, copy=False)
+        out = np.take(flat, (base + self.corners[:, 0]).ravel(), axis=0).reshape(t, -1, 3)
+        out *= w[:, 0:1]
+        for k in (1, 2):
+            g = np.take(flat, (base + self.corners[:, k]).ravel(), axis=0).reshape(t, -1, 3)
+            g *= w[:, k:k + 1]
+            out += g
+        if rot is None:
+            out += self.offsets.astype(f.dtype, copy=False)
+        elif rotate_first:
+            out += (self.offsets @ self.rotation.T).astype(f.dtype, copy=False)
+        else:
+            out += self.offsets.astype(f.dtype, copy=False)
+            out = np.einsum("tmk,jk->tmj", out, rot)
         out += self.translation.astype(f.dtype, copy=False)
-        return out
+        return out[0] if single else out
 
     # ------------------------------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike) -> Path:
