@@ -39,6 +39,14 @@ def _picture(rows: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _auto_note(r: dict) -> str:
+    rows = [x for k, x in r["remeshings"].items() if k.endswith("+auto_alignment")]
+    g = r["goals"]
+    if rows and not all(x["mean_mm"] <= g["mean_mm"] and x["p95_mm"] <= g["p95_mm"] for x in rows):
+        return " (it misses the goal, mostly around the mouth and jaw: give landmarks for the best result)"
+    return ""
+
+
 def _markdown(r: dict) -> str:
     g = r["goals"]
     lines = [
@@ -72,7 +80,12 @@ def _markdown(r: dict) -> str:
         met = x["mean_mm"] <= g["mean_mm"] and x["p95_mm"] <= g["p95_mm"]
         lines.append(f"| {name} | {x['vertices']:,} | {x['mean_mm']:.3f} | {x['p95_mm']:.3f} | {x['max_mm']:.2f} | "
                      f"{x['fit_s']:.1f} | {'yes' if met else 'no'} |")
-    lines += ["", "![per-vertex error, mean over the sequence](img/fit_errors.png)", "",
+    lines += ["", "How to read it: `max` is a handful of vertices on the lip line, where the upper and lower lips "
+              "touch in the neutral and a vertex can land on the other lip (which then moves with the jaw); "
+              "`+nricp_amberg` is the same fit with trimesh's `registration.nricp_amberg` (default schedule) in "
+              "place of ours (same similarity, same correspondence step), the comparison behind the choice; "
+              "`+auto_alignment` is the fit without landmarks" + _auto_note(r) + ".",
+              "", "![per-vertex error, mean over the sequence](img/fit_errors.png)", "",
               "Per-vertex error (mean over the sequence), front and side; the colour scale ends at "
               f"{VMAX_MM} mm.", ""]
     warned = {k: v["warnings"] for k, v in r["remeshings"].items() if v["warnings"]}
