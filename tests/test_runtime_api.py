@@ -106,8 +106,13 @@ def test_mesh_input_units_and_topology(fm, tmp_path):
         fm.generate(["neutral", "lips_up"], mesh=Mesh(face.vertices, face.faces[:, ::-1]))
     bad = face.vertices.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(MeshError, match="NaN"):  # the class a NaN in a mesh file gets (issue 10 item 6)
         fm.generate(["neutral", "lips_up"], mesh=Mesh(bad, face.faces))
+    bad_file = tmp_path / "bad.obj"
+    bad_file.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in bad) +
+                        "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in face.faces))
+    with pytest.raises(MeshError, match="NaN"):
+        fm.generate(["neutral", "lips_up"], mesh=bad_file)
     with pytest.raises(MeshError):
         fm.generate(["neutral", "lips_up"], mesh=tmp_path / "missing.obj")
     with pytest.raises(InputError, match="units"):
@@ -134,14 +139,15 @@ def test_chunks_and_streamed_outputs(fm, tmp_path):
     np.testing.assert_array_equal(back.vertices, full.vertices)
     assert back.labels == full.labels and back.fps == full.fps
     folder = fm.generate_to(tmp_path / "frames", labels[:2], seed=3, frames=7, format="ply")
-    assert sorted(p.name for p in folder.iterdir()) == [f"frame_{t:05d}.ply" for t in range(7)]
+    assert sorted(p.name for p in folder.iterdir()) == [".facemotion-frames.json"] + [
+        f"frame_{t:05d}.ply" for t in range(7)]
     with pytest.raises(OutputError, match="unknown output format"):
         fm.generate_to(tmp_path / "x.mp4", labels[:2])
     assert not (tmp_path / "x.mp4").exists()
 
 
 def test_generate_to_glb(fm, tmp_path):
-    from facemotion_runtime.gltf import read_glb
+    from facemotion_runtime.gltf_read import read_glb
 
     seq = fm.generate(["neutral", "high_smile"], seed=5, frames=9)
     path = fm.generate_to(tmp_path / "a.glb", ["neutral", "high_smile"], seed=5, frames=9, chunk=4)

@@ -27,36 +27,38 @@ from pathlib import Path
 import numpy as np
 
 from . import sphere
-from ._atomic import _parent_ready
-from .errors import InputError, OutputError
-from .fitted import FittedFace, FittedTemplate, is_fitted_path, output_topology
-from .mesh_io import Mesh, check_topology, read_mesh
+from .errors import InputError, ModelError
+from .fitted import FittedFace, FittedTemplate, fitted_neutral, is_fitted_path, output_topology
+from .limits import check_fps, check_frames, check_memory, check_total
+from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
 from .models import ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence
 from .srvf import from_unit, resample_srvf, to_unit
+from .units import unit_scale
+from .writers import SequenceInfo, check_target, write_chunks
 
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_CHUNK = 64  # frames per yielded/written chunk
 DECODE_CHUNK = 4  # frames per decoder run (measured fastest with the smallest arena; docs/performance.md)
 
 
-def unit_scale(units: str) -> float:
-    """Millimetres per ``units`` ('mm', 'cm' or 'm')."""
+def finite(array, name: str, shape_tail: tuple[int, ...] | None = None, bound: float | None = None) -> np.ndarray:
+    """``array`` as float64, rejecting non-numbers, NaN/inf, values beyond ``bound`` and a wrong trailing shape."""
     try:
-        return UNITS[units]
-    except KeyError:
-        raise InputError(f"unknown units '{units}'; use one of {', '.join(UNITS)}") from None
-
-
-def finite(array, name: str, shape_tail: tuple[int, ...] | None = None) -> np.ndarray:
-    """``array`` as float64, rejecting NaN/inf and (optionally) a wrong trailing shape."""
-    a = np.asarray(array, dtype=np.float64)
+        a = np.asarray(array)
+    except (ValueError, TypeError):  # ragged nested lists
+        raise InputError(f"{name} must be a regular array of numbers") from None
+    if a.dtype.kind not in "biuf":
+        raise InputError(f"{name} must hold numbers, got {a.dtype}")
+    a = a.astype(np.float64)
     if shape_tail is not None and a.shape[a.ndim - len(shape_tail):] != shape_tail:
         raise InputError(f"{name} must have shape (..., {', '.join(map(str, shape_tail))}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InputError(f"{name} holds NaN or inf values; clean the input")
+    if bound is not None and a.size and np.abs(a).max() > bound:
+        raise InputError(f"{name} reaches {np.abs(a).max():.3g}, beyond {bound:.0e}; a face is about 200 mm "
+                         "across: check the units")
     return a
 
 
@@ -100,21 +102,15 @@ class FaceMotion:
 
     # ----------------------------------------------------------------------------------------- inputs
     def neutral(self, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm") -> Mesh:
-        """The neutral face to animate, in mm, checked against the decoder's topology.
-
-        A :class:`~.fitted.FittedFace` (or its ``.fit.npz``) gives its fitted template, whose frames are
-        mapped to the user's mesh as they are produced (see :meth:`fit`).
-        """
+        """The neutral face to animate, in mm, checked against the decoder's topology (a fitted face: its
+        fitted template, whose frames :meth:`_frames` maps to the user's mesh)."""
         scale = unit_scale(units)
         if mesh is None:
             return self.face
-        if isinstance(mesh, FittedTemplate):
-            return mesh
-        if isinstance(mesh, FittedFace) or is_fitted_path(mesh):  # a fitted face: animate its template
-            fitted = mesh if isinstance(mesh, FittedFace) else FittedFace.load(mesh)
-            return fitted.template_mesh(self.face.faces)
+        if isinstance(mesh, (FittedFace, FittedTemplate)) or is_fitted_path(mesh):  # animate its template
+            return fitted_neutral(mesh, self.face.faces)
         m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
-        vertices = finite(m.vertices, "mesh vertices", (3,))
+        vertices = check_vertices(m.vertices, "mesh vertices").astype(np.float64)  # MeshError, as from a file
         dc = self.bundle.decoder_contract
         check_topology(m, dc.num_vertices, dc.topology_hash, what=f"mesh {mesh}" if not isinstance(mesh, Mesh)
                        else "the mesh")
@@ -122,12 +118,7 @@ class FaceMotion:
 
     def fit(self, mesh: str | os.PathLike | Mesh, landmarks=None, *, units: str = "mm",
             progress: bool = False) -> FittedFace:
-        """Register the bundled face onto ``mesh`` (any topology) for animating it (needs the ``[fit]`` extra).
-
-        ``landmarks``: 68 vertex indices of ``mesh`` or 68 points (Multi-PIE order; an array or a
-        .json/.npy/.txt file); without them the alignment is automatic and warns when unsure. The result
-        is accepted wherever a mesh is (``mesh=``) and outputs are in the mesh's own topology.
-        """
+        """Fit the bundled face to ``mesh`` of any topology (``[fit]`` extra; see :mod:`~.fit`), for ``mesh=``."""
         from .fit import fit_face
 
         return fit_face(self.face, self.landmark_indices, mesh, landmarks, units_scale=unit_scale(units),
@@ -143,6 +134,8 @@ class FaceMotion:
 
     def _z(self, count: int, seed: int | None) -> np.ndarray:
         dim = self.bundle.generator_contract.latent_dim
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise InputError(f"seed must be a non-negative integer (or None for a random one), got {seed!r}")
         return np.random.default_rng(seed).standard_normal((count, dim)).astype(np.float32)
 
     # ---------------------------------------------------------------------------------------- stages
@@ -206,16 +199,37 @@ class FaceMotion:
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps)
 
+    def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
+        """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
+        also the memory of the whole result."""
+        total = check_frames(len(self._label_ids(labels)) - 1, frames)
+        track_bytes = total * len(self.landmark_indices) * 3 * 8 * 4  # the track and its intermediates
+        if num_vertices is None:
+            check_memory(track_bytes, f"a track of {total:,} frames", "use fewer frames or labels")
+        else:
+            check_memory(track_bytes + total * num_vertices * 3 * 5, f"a sequence of {total:,} frames held in "
+                         "memory", "stream it with generate_to(path, ...) or generate_chunks(...)")
+        return total
+
+    def _outputs(self, path, format, also, overwrite) -> list[tuple]:
+        """The output targets, each checked (:func:`.writers.check_target`) before any work."""
+        targets = [(path, format)] + [(p, None) for p in also]
+        for p, f in targets:
+            check_target(p, f, overwrite=overwrite)
+        return targets
+
     # ---------------------------------------------------------------------------------------- public
     def generate_chunks(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None,
                         units: str = "mm", seed: int | None = None, frames: int = 30, fps: float = 30.0,
                         chunk: int = DEFAULT_CHUNK) -> Iterator[Sequence]:
         """Like :meth:`generate`, yielding consecutive chunks of at most ``chunk`` frames (bounded memory)."""
+        fps = check_fps(fps)
         neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
         yield from self._frames(track, neutral, frame_labels, fps, chunk)
 
     def _plan(self, labels, mesh, units, seed, frames) -> tuple[Mesh, np.ndarray, list[str]]:
         neutral = self.neutral(mesh, units)
+        self._total(labels, frames)
         track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
                                                   neutral_landmarks=neutral.vertices[self.landmark_indices])
         return neutral, track, frame_labels
@@ -223,38 +237,31 @@ class FaceMotion:
     def generate(self, labels: Seq[str], *, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm",
                  seed: int | None = None, frames: int = 30, fps: float = 30.0) -> Sequence:
         """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
-        return concat(list(self.generate_chunks(labels, mesh=mesh, units=units, seed=seed, frames=frames,
-                                                fps=fps)))
+        fps = check_fps(fps)
+        neutral = self.neutral(mesh, units)
+        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # the output's vertices
+        return collect(self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps), total)
 
     def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
+                    also: Seq[str | os.PathLike] = (), overwrite: bool = False,
                     mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", seed: int | None = None,
                     frames: int = 30, fps: float = 30.0, chunk: int = DEFAULT_CHUNK,
                     progress: bool = False) -> Path:
-        """Generate straight to ``path``: a frame folder (obj/ply) or .npz chunk by chunk, or a .glb.
-
-        The format comes from ``format`` or the suffix (none: a folder of OBJ frames).
+        """Generate straight to ``path`` chunk by chunk (memory: one chunk): any format of
+        :mod:`facemotion_runtime.writers` (.npz, .glb, a frame folder, .gif/.png), from ``format`` or
+        the suffix (none: a folder of OBJ frames). ``also``: more outputs fed the same frames (format from
+        each suffix), e.g. a ``.gif`` preview. Every target and size is checked before the work;
+        ``overwrite`` allows replacing a non-empty folder that is not a previous frame output.
         """
-        from .stream import progress_bar, write_stream
-
-        fmt = (format or Path(path).suffix.lstrip(".") or "obj").lower()
-        if fmt not in ("glb", "gltf", "npz", "obj", "ply"):
-            raise OutputError(f"unknown output format '{fmt}'; use .npz, .glb, or a folder with format obj/ply")
-        _parent_ready(Path(path))  # fail before the work if the output folder is not writable
-        neutral, track, frame_labels = self._plan(labels, mesh, units, seed, frames)
-        chunks = self._frames(track, neutral, frame_labels, fps, chunk)
-        if fmt in ("glb", "gltf"):
-            from .gltf import GlbWriter
-
-            bar = progress_bar(len(track), progress, f"writing {Path(path).name}")
-            base, faces, out_lm = output_topology(neutral)
-            with GlbWriter(path, faces, base=base, fps=fps, units="mm",
-                           landmark_indices=self.landmark_indices if out_lm is None else out_lm) as writer:
-                for c in chunks:
-                    writer.add(c.vertices, c.labels)
-                    bar.update(c.num_frames)
-            bar.close()
-            return Path(path)
-        return write_stream(chunks, path, fmt, total=len(track), progress=progress)
+        fps = check_fps(fps)
+        targets = self._outputs(path, format, also, overwrite)
+        neutral = self.neutral(mesh, units)
+        total = self._total(labels, frames)
+        base, faces, out_lm = output_topology(neutral)  # the user's mesh, for a fitted face
+        info = SequenceInfo(faces, self.landmark_indices if out_lm is None else out_lm, len(base), fps, "mm",
+                            total, base)
+        chunks = self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps, chunk=chunk)
+        return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
 
     def interpolate(self, a: tuple[str, str], b: tuple[str, str], *, steps: int = 5, seed: int | None = None,
                     mesh: str | os.PathLike | Mesh | None = None, units: str = "mm", frames: int = 30,
@@ -295,12 +302,20 @@ class FaceMotion:
         ``target = lm + R (track - neutral) * scale(lm) / scale(neutral)``.
         """
         k = len(self.landmark_indices)
-        track = finite(source_track, "source track", (k, 3))
+        track = finite(source_track, "source track", (k, 3), bound=MAX_COORDINATE)
         if track.ndim != 3 or len(track) < 1:
             raise InputError(f"source track must have shape (T, {k}, 3), got {track.shape}")
         track = track * unit_scale(source_units)
-        src0 = track[0] if source_neutral is None else (
-            finite(source_neutral, "source neutral", (k, 3)).reshape(k, 3) * unit_scale(source_units))
+        if source_neutral is not None:
+            src0 = finite(source_neutral, "source neutral", (k, 3), bound=MAX_COORDINATE)
+            if src0.shape != (k, 3):
+                raise InputError(f"source neutral must have shape ({k}, 3), got {src0.shape}")
+            src0 = src0 * unit_scale(source_units)
+        else:
+            src0 = track[0]
+        if np.linalg.norm(src0 - src0.mean(0)) <= 1e-9 * max(1.0, float(np.abs(src0).max())):
+            raise InputError("the source neutral landmarks all coincide, so the source motion has no scale; "
+                             "give a track whose first frame (or 'neutral') is a face")
         lm = np.asarray(target_landmarks, dtype=np.float64)
         rot = _kabsch(src0, lm) if align else np.eye(3)
         track, src0 = track @ rot.T, src0 @ rot.T
@@ -309,18 +324,73 @@ class FaceMotion:
             return start[None]
         return landmark_track(encode_motion(track, reference=src0), start, reference=lm)
 
+    def _transfer_plan(self, source_track, mesh, source_neutral, units, source_units, align, in_memory):
+        neutral = self.neutral(mesh, units)
+        n = len(output_topology(neutral)[0])  # the output's vertices (the user's, for a fitted face)
+        total = check_total(int(np.shape(source_track)[0]) if np.ndim(source_track) else 0)
+        check_memory(total * (len(self.landmark_indices) * 3 * 8 * 6 + (n * 3 * 5 if in_memory else 0)),
+                     f"a transfer of {total:,} frames", "stream it with transfer_to(path, ...)" if in_memory
+                     else "use a shorter source track")
+        target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
+                                     source_neutral=source_neutral, source_units=source_units, align=align)
+        return neutral, target
+
     def transfer(self, source_track: np.ndarray, *, mesh: str | os.PathLike | Mesh | None = None,
                  source_neutral: np.ndarray | None = None, units: str = "mm", source_units: str = "mm",
                  align: bool = True, fps: float = 30.0, label: str = "transfer") -> Sequence:
         """Carry a source landmark track (T, 68, 3) onto ``mesh`` (default: the bundled face).
 
         See :meth:`transfer_track`; the target track is decoded to dense frames on the target mesh.
+        :meth:`transfer_to` streams the result to a file instead.
         """
-        neutral = self.neutral(mesh, units)
-        target = self.transfer_track(source_track, neutral.vertices[self.landmark_indices],
-                                     source_neutral=source_neutral, source_units=source_units, align=align)
-        return concat(list(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK)))
+        fps = check_fps(fps)
+        neutral, target = self._transfer_plan(source_track, mesh, source_neutral, units, source_units, align, True)
+        return collect(self._frames(target, neutral, [label] * len(target), fps, DEFAULT_CHUNK), len(target))
 
+    def transfer_to(self, path: str | os.PathLike, source_track: np.ndarray, *, format: str | None = None,
+                    also: Seq[str | os.PathLike] = (), overwrite: bool = False,
+                    mesh: str | os.PathLike | Mesh | None = None, source_neutral: np.ndarray | None = None,
+                    units: str = "mm", source_units: str = "mm", align: bool = True, fps: float = 30.0,
+                    label: str = "transfer", chunk: int = DEFAULT_CHUNK, progress: bool = False) -> Path:
+        """:meth:`transfer` straight to ``path``, chunk by chunk, as :meth:`generate_to` writes."""
+        fps = check_fps(fps)
+        targets = self._outputs(path, format, also, overwrite)
+        neutral, target = self._transfer_plan(source_track, mesh, source_neutral, units, source_units, align, False)
+        base, faces, out_lm = output_topology(neutral)  # the user's mesh, for a fitted face
+        info = SequenceInfo(faces, self.landmark_indices if out_lm is None else out_lm, len(base), fps, "mm",
+                            len(target), base)
+        chunks = self._frames(target, neutral, [label] * len(target), fps, chunk)
+        return write_chunks(chunks, targets, info=info, overwrite=overwrite, progress=progress)[0]
+
+    def retarget(self, character: str | os.PathLike, labels: Seq[str], out: str | os.PathLike, *,
+                 seed: int | None = None, frames: int = 30, fps: float = 30.0, name: str = "facemotion"):
+        """Animate a character's ARKit morph targets through ``labels``; write ``out`` (.glb).
+
+        The ARKit weights are the generated sequence's ``blendshapes``; see
+        :func:`facemotion_runtime.retarget.retarget_glb` (returns its report).
+        """
+        from .retarget import retarget_glb
+
+        seq = self.generate(labels, seed=seed, frames=frames, fps=fps)
+        weights = getattr(seq, "blendshapes", None)
+        if weights is None:
+            raise ModelError("these models do not solve ARKit weights; use models with ARKit shapes, or call "
+                             "facemotion_runtime.retarget.retarget_glb with your own (T, 52) weights")
+        return retarget_glb(character, weights, seq.fps, out, name=name)
+
+
+def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
+    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
+    out, labels, t, first = None, [], 0, None
+    for c in chunks:
+        if out is None:
+            first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
+        out[t:t + c.num_frames] = c.vertices
+        labels += c.labels
+        t += c.num_frames
+    if first is None or t != total:
+        raise InputError(f"internal error: {t} frames produced, {total} expected")
+    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units)
 
 def concat(chunks: list[Sequence]) -> Sequence:
     """Join consecutive chunks of one sequence."""

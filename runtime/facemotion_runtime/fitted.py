@@ -167,6 +167,14 @@ class FittedTemplate(Mesh):
     fitted: FittedFace | None = None
 
 
+def fitted_neutral(mesh, faces: np.ndarray) -> FittedTemplate:
+    """The neutral to animate for a fitted face (a :class:`FittedFace`, its file, or its template already)."""
+    if isinstance(mesh, FittedTemplate):
+        return mesh
+    fitted = mesh if isinstance(mesh, FittedFace) else FittedFace.load(mesh)
+    return fitted.template_mesh(faces)
+
+
 def output_topology(neutral: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(neutral vertices, faces, landmark indices or None) that outputs are written in: the user's, when fitted."""
     fitted = getattr(neutral, "fitted", None)
