@@ -65,6 +65,19 @@ def _write_face(name: str, scale: float = 1.0) -> Callable[[Path], None]:
     return write
 
 
+def _write_head(tmp: Path) -> None:
+    """A head of another topology, in cm (the bundled face subdivided), and its 68 landmark indices."""
+    import json
+
+    import trimesh
+    from facemotion_runtime.mesh_io import write_mesh
+
+    fm = _bundled()
+    v, f = trimesh.remesh.subdivide(fm.face.vertices, fm.face.faces)  # keeps the face's vertex ids first
+    write_mesh(tmp / "my_head.obj", np.asarray(v) / 10.0, f)
+    (tmp / "my_landmarks.json").write_text(json.dumps(fm.landmark_indices.tolist()))
+
+
 NAMES: dict[str, Callable[[Path], object]] = {
     # a (T, 68, 3) mm landmark track: a generated one of the bundled face
     "source_landmark_track": lambda tmp: _bundled().landmark_track(["neutral", "high_smile"], seed=0)[0],
@@ -73,6 +86,8 @@ NAMES: dict[str, Callable[[Path], object]] = {
 INPUT_FILES: dict[str, Callable[[Path], None]] = {
     "my_neutral.obj": _write_face("my_neutral.obj"),
     "target_neutral.obj": _write_face("target_neutral.obj", scale=1.05),
+    "my_head.obj": _write_head,
+    "my_landmarks.json": _write_head,
 }
 DATA_PATHS: dict[str, Callable[[Path], Path]] = {
     "/data/COMA": lambda tmp: _coma_standin(tmp)[0],
