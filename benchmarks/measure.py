@@ -42,17 +42,19 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
 
 def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: int = 2,
                 variants: bool = True) -> dict:
-    """One 30-frame transition: API (shipped path), torch eager and (``variants``) the bare onnxruntime
-    stages and the FastS2D decoder graph; per thread count."""
+    """One 30-frame transition: API (shipped path), torch eager and (``variants``, 1 thread only: their
+    sessions own intra-op pools whose spinning workers would steal from the others beside them) the bare
+    onnxruntime stages and the FastS2D decoder graph; per thread count. Interleaved in this process: the
+    isolated per-process timings are :mod:`benchmarks.isolated`'s."""
     out: dict = {}
     for t in thread_counts:
         with thread_limit(t):
             fns = {"api": ApiTransition(setup.models_dir, t),
                    "torch_eager": TorchTransition(setup.generator.torch_module, setup.decoder.torch_module,
                                                   setup.face, setup.generator.onnx_path)}
-            if variants:
+            if variants and t == 1:
                 fns["ort_stages"] = OrtTransition(setup.generator.onnx_path, setup.decoder.onnx_path, setup.face, t)
-            if variants and setup.fast_decoder is not None:
+            if variants and t == 1 and setup.fast_decoder is not None:
                 fns["ort_stages_fast_decoder"] = OrtTransition(setup.generator.onnx_path, setup.fast_decoder,
                                                                setup.face, t)
             res = interleaved_ms(fns, repeats, warmup)
@@ -63,11 +65,12 @@ def transitions(setup: Setup, thread_counts: list[int], repeats: int, warmup: in
     return out
 
 
-def chunk_sweep(setup: Setup, chunks: list[int], repeats: int, t: int = 1) -> dict:
-    """The API transition against the decode chunk (frames per decoder run), shipped and FastS2D graphs."""
+def chunk_sweep(setup: Setup, chunks: list[int], repeats: int, t: int = 1, extra: dict[str, Path] | None = None) -> dict:
+    """The API transition against the decode chunk (frames per decoder run), shipped and FastS2D graphs (and
+    the models folders in ``extra``, e.g. the fused graph's)."""
     from .bench_models import make_bundle
 
-    dirs = {"shipped_graph": setup.models_dir}
+    dirs = {"shipped_graph": setup.models_dir} | dict(extra or {})
     if setup.fast_decoder is not None:
         dirs["fast_graph"] = make_bundle(f"{setup.face.name}-fast", setup.face, setup.models_dir / "generator.onnx",
                                          setup.fast_decoder)

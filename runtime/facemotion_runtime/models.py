@@ -35,7 +35,7 @@ from .contracts import (
 from .errors import MeshError, ModelError
 from .manifest import MANIFEST, file_status, read_manifest, read_verified, sha256_file
 from .mesh_io import Mesh, mesh_from_bytes
-from .session import OnnxModel
+from .session import OnnxModel, check_threads
 
 GENERATOR_FILE = "generator.onnx"
 DECODER_FILE = "decoder.onnx"
@@ -104,10 +104,13 @@ class ModelBundle:
         if len(dc.landmarks) != self.generator_contract.num_landmarks:
             raise ModelError(f"the decoder has {len(dc.landmarks)} landmarks, the generator "
                              f"{self.generator_contract.num_landmarks}; rebuild the models together")
-        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, threads, gen_meta,
+        # ``threads`` = concurrent single-threaded decoder runs over frame chunks; the generator's one short run
+        # per call gets the caller's thread (an intra-op pool would only spin through the decode, see session.py)
+        self.threads = check_threads(threads or None)
+        self.generator = OnnxModel(self.directory / GENERATOR_FILE, providers, 1, gen_meta,
                                    entry=files[GENERATOR_FILE], io=generator_io(self.generator_contract))
-        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, threads, dec_meta,
-                                 entry=files[DECODER_FILE], io=decoder_io(dc))
+        self.decoder = OnnxModel(self.directory / DECODER_FILE, providers, 1, dec_meta,
+                                 entry=files[DECODER_FILE], io=decoder_io(dc), workers=self.threads)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, providers: list[str] | None = None,

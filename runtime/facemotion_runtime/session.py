@@ -2,8 +2,7 @@
 
 :class:`OnnxModel` builds its ``onnxruntime.InferenceSession`` on first use (under a lock, so two threads
 never build it twice) with explicit execution ``providers`` (default ``["CPUExecutionProvider"]``) and
-``intra_op_num_threads`` (default :func:`facemotion_runtime.threads.default_threads`, at most
-:data:`MAX_THREADS`). ``InferenceSession.run`` is thread-safe, so one session serves every thread.
+``intra_op_num_threads`` = ``threads`` (1 for the bundle's sessions, see below; at most :data:`MAX_THREADS`). ``InferenceSession.run`` is thread-safe, so one session serves every thread.
 
 Opening a session (each step a :class:`~facemotion_runtime.errors.ModelError` naming the file):
 
@@ -16,12 +15,21 @@ Opening a session (each step a :class:`~facemotion_runtime.errors.ModelError` na
 
 :meth:`OnnxModel.run` turns onnxruntime's run-time errors into :class:`ModelError` and checks the
 outputs' shapes (against the batch of the first input) and that they are finite.
+
+Threads (docs/performance.md): the runtime's kernels are short (a decoder run of a few frames is ~100
+kernels of tens of microseconds), so onnxruntime's intra-op pool mostly synchronises and, after each run,
+spins its workers for milliseconds, stealing the cores the next stage needs. :meth:`OnnxModel.run_chunks`
+scales instead over *concurrent runs*: frame chunks run at the same time on ``workers`` threads, each on a
+single-threaded session (the GIL is released inside ``run``), so no worker ever waits or spins and every
+chunk is computed by the same kernels whatever the number of workers (bit-identical output).
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -84,14 +92,17 @@ class OnnxModel:
 
     def __init__(self, path: str | Path, providers: Sequence[str] | None = None, threads: int | None = None,
                  expected_metadata: dict[str, str] | None = None, *, entry: dict | None = None,
-                 io: tuple[list, list] | None = None):
+                 io: tuple[list, list] | None = None, workers: int = 1):
         self.path = Path(path)
         self.expected_metadata = expected_metadata
         self.entry = entry
         self.io = io
         self.providers = list(providers or DEFAULT_PROVIDERS)
         self.threads = check_threads(threads or None)
+        #: concurrent runs of :meth:`run_chunks` (threads of this process, each running one chunk)
+        self.workers = check_threads(workers)
         self._session = None
+        self._pool: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
 
     @property
@@ -168,3 +179,39 @@ class OnnxModel:
                 if not np.all(np.isfinite(value)):
                     raise ModelError(f"{self.path.name} returned NaN or inf in '{arg}'; {FIX}")
         return result
+
+    def run_chunks(self, name: str, x: np.ndarray, chunk: int) -> np.ndarray:
+        """The first output of running input ``name`` on ``x`` in runs of ``chunk`` rows (axis 0), concatenated.
+
+        Up to :attr:`workers` runs are in flight at once (the caller's thread and a pool of the others);
+        each chunk's result does not depend on how many run beside it.
+        """
+        chunk = max(1, int(chunk))
+        starts = range(0, len(x), chunk)
+        out: list[np.ndarray | None] = [None] * len(starts)
+        counter = itertools.count()  # next() on it is atomic under the GIL: each chunk is taken once
+
+        def work() -> None:
+            while (i := next(counter)) < len(starts):
+                out[i] = self.run(None, {name: x[starts[i]:starts[i] + chunk]})[0]
+
+        helpers = min(self.workers, len(starts)) - 1
+        if helpers > 0:
+            _ = self.session  # created once, before the threads race for it
+            futures = [self._executor().submit(work) for _ in range(helpers)]
+            try:
+                work()
+            finally:
+                for f in futures:
+                    f.result()
+        else:
+            work()
+        return np.concatenate(out)
+
+    def _executor(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            with self._lock:
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(max_workers=self.workers - 1,
+                                                    thread_name_prefix=f"facemotion-{self.path.stem}")
+        return self._pool
