@@ -119,6 +119,13 @@ def write_doc(res: dict, path: Path, picture_path: Path) -> Path:
           "*Top: apex frames of a held-out subject. Middle: the face's rig driven by the ARKit weights the default "
           "kind solves (colour: per-vertex error). Bottom: S2D-Dec. Below: the solved against the true weights "
           "of the first frame.*", ""]
+    L += ["## A retargeted character", "",
+          "ARKit weights drive any character whose morph targets carry ARKit names (`facemotion retarget`, "
+          "README \"Drive your own character\"; formats and tests in [arkit_files.md](arkit_files.md)).", "",
+          "![A retargeted character](img/retarget_frames.png)", "",
+          "*An ICT-FaceKit identity other than the default face, its ARKit shapes as Maya-style morph targets, "
+          "retargeted and rendered from the written file's animation (`python -m benchmarks.retarget_picture`).*",
+          ""]
     glb = res.get("glb")
     L += ["## GLB sizes by frame count", ""]
     if not glb:

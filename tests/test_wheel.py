@@ -79,6 +79,20 @@ def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
 
         meta = json.loads((REPO / "models" / "manifest.json").read_text())["files"]["decoder.onnx"]["metadata"]
         assert res.stdout.split()[0] == meta["num_vertices"] and "(5, 52)" in res.stdout
+        # ARKit outputs and retarget from the installed CLI: the weights as a Live Link Face take and JSON,
+        # the face as an ARKit .glb, and that .glb (52 named targets) retargeted as a character
+        fm_cli = str(env_dir / "bin" / "facemotion")
+        for out, extra in (("take.csv", []), ("take.json", []), ("face.glb", ["--format", "arkit-glb"])):
+            subprocess.run([fm_cli, "generate", "--sequence", "neutral,happy,surprise,neutral", "--frames", "8",
+                            "--out", str(tmp_path / out), *extra], check=True, capture_output=True, text=True,
+                           cwd=tmp_path, env=clean)
+        header = (tmp_path / "take.csv").read_text().splitlines()[0].split(",")
+        assert header[:3] == ["Timecode", "BlendShapeCount", "EyeBlinkLeft"] and len(header) == 63
+        res = subprocess.run([fm_cli, "retarget", "--character", str(tmp_path / "face.glb"), "--weights",
+                              str(tmp_path / "take.json"), "--out", str(tmp_path / "animated.glb")],
+                             capture_output=True, text=True, cwd=tmp_path, env=clean)
+        assert res.returncode == 0, res.stderr
+        assert (tmp_path / "animated.glb").stat().st_size > (tmp_path / "face.glb").stat().st_size
     freeze = subprocess.run([str(py), "-m", "pip", "freeze"], check=True, capture_output=True, text=True,
                             env=clean).stdout
     assert "torch" not in freeze.lower() and "scipy" not in freeze.lower()

@@ -31,13 +31,14 @@ import numpy as np
 from . import compose
 from .decoders import open_decoder
 from .errors import InputError, ModelError
+from .fitted import FittedFace, FittedTemplate, fitted_neutral, is_fitted_path, output_topology
 from .label_names import resolve_label
 from .limits import check_fps, check_frames, check_memory, check_total
 from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
 from .models import DECODER_FILE, ModelBundle
 from .motion import Motion, displace, encode_motion, landmark_track
 from .normalise import normalise
-from .sequence import Sequence
+from .sequence import Sequence, collect, concat
 from .units import unit_scale
 from .writers import SequenceInfo, check_target, write_chunks
 
@@ -122,16 +123,27 @@ class FaceMotion:
 
     # ----------------------------------------------------------------------------------------- inputs
     def neutral(self, mesh: str | os.PathLike | Mesh | None = None, units: str = "mm") -> Mesh:
-        """The neutral face to animate, in mm, checked against the decoder's topology."""
+        """The neutral face to animate, in mm, checked against the decoder's topology (a fitted face: its
+        fitted template, whose frames :meth:`_frames` maps to the user's mesh)."""
         scale = unit_scale(units)
         if mesh is None:
             return self.face
+        if isinstance(mesh, (FittedFace, FittedTemplate)) or is_fitted_path(mesh):  # animate its template
+            return fitted_neutral(mesh, self.face.faces)
         m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
         vertices = check_vertices(m.vertices, "mesh vertices").astype(np.float64)  # MeshError, as from a file
         dc = self.bundle.decoder_contract
         check_topology(m, dc.num_vertices, dc.topology_hash, what=f"mesh {mesh}" if not isinstance(mesh, Mesh)
                        else "the mesh")
         return Mesh(vertices * scale, np.asarray(m.faces))
+
+    def fit(self, mesh: str | os.PathLike | Mesh, landmarks=None, *, units: str = "mm",
+            progress: bool = False) -> FittedFace:
+        """Fit the bundled face to ``mesh`` of any topology (``[fit]`` extra; see :mod:`~.fit`), for ``mesh=``."""
+        from .fit import fit_face
+
+        return fit_face(self.face, self.landmark_indices, mesh, landmarks, units_scale=unit_scale(units),
+                        progress=progress)
 
     def _label_ids(self, labels: Seq[str]) -> np.ndarray:
         if isinstance(labels, str):
@@ -185,11 +197,15 @@ class FaceMotion:
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:
         lm = neutral.vertices[self.landmark_indices]
+        fitted = getattr(neutral, "fitted", None)  # a fitted face: each chunk is mapped to the user's mesh
+        _, faces, out_lm = output_topology(neutral)
         for i in range(0, len(track), chunk):
             ld = (track[i:i + chunk] - lm).astype(np.float32)
             d, weights = self.decoder.decode_frames(ld, self.decode_chunk)
-            yield Sequence(displace(neutral.vertices, d), neutral.faces, self.landmark_indices,
-                           labels[i:i + chunk], fps, blendshapes=weights)
+            v = displace(neutral.vertices, d)
+            yield Sequence(v if fitted is None else fitted.map(v), faces,
+                           self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
+                           blendshapes=weights)
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
         """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
@@ -206,8 +222,10 @@ class FaceMotion:
     def _info(self, neutral: Mesh, fps: float, total: int) -> SequenceInfo:
         """What the writers know before the first chunk (the face's ARKit shapes where the bundle has them)."""
         rig = self.bundle.arkit_rig()
-        return SequenceInfo(neutral.faces, self.landmark_indices, len(neutral.vertices), fps, "mm", total,
-                            neutral.vertices, None if rig is None else rig.deltas)
+        base, faces, out_lm = output_topology(neutral)  # the user's mesh, for a fitted face
+        shapes = None if rig is None or getattr(neutral, "fitted", None) is not None else rig.deltas
+        return SequenceInfo(faces, self.landmark_indices if out_lm is None else out_lm, len(base), fps, "mm",
+                            total, base, shapes)
 
     def _outputs(self, path, format, also, overwrite) -> list[tuple]:
         """The output targets, each checked (:func:`.writers.check_target`) before any work."""
@@ -237,7 +255,7 @@ class FaceMotion:
         """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
         fps = check_fps(fps)
         neutral = self.neutral(mesh, units)
-        total = self._total(labels, frames, len(neutral.vertices))
+        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # the output's vertices
         return collect(self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps), total)
 
     def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
@@ -324,7 +342,7 @@ class FaceMotion:
 
     def _transfer_plan(self, source_track, mesh, source_neutral, units, source_units, align, in_memory):
         neutral = self.neutral(mesh, units)
-        n = len(neutral.vertices)
+        n = len(output_topology(neutral)[0])  # the output's vertices (the user's, for a fitted face)
         total = check_total(int(np.shape(source_track)[0]) if np.ndim(source_track) else 0)
         check_memory(total * (len(self.landmark_indices) * 3 * 8 * 6 + (n * 3 * 5 if in_memory else 0)),
                      f"a transfer of {total:,} frames", "stream it with transfer_to(path, ...)" if in_memory
@@ -373,30 +391,3 @@ class FaceMotion:
             raise ModelError("these models do not solve ARKit weights; use models with ARKit shapes, or call "
                              "facemotion_runtime.retarget.retarget_glb with your own (T, 52) weights")
         return retarget_glb(character, weights, seq.fps, out, name=name)
-
-
-def collect(chunks: Iterator[Sequence], total: int) -> Sequence:
-    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
-    out, weights, labels, t, first = None, None, [], 0, None
-    for c in chunks:
-        if out is None:
-            first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
-            if c.blendshapes is not None:
-                weights = np.empty((total, c.blendshapes.shape[1]), dtype=np.float32)
-        out[t:t + c.num_frames] = c.vertices
-        if weights is not None:
-            weights[t:t + c.num_frames] = c.blendshapes
-        labels += c.labels
-        t += c.num_frames
-    if first is None or t != total:
-        raise InputError(f"internal error: {t} frames produced, {total} expected")
-    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights)
-
-
-def concat(chunks: list[Sequence]) -> Sequence:
-    """Join consecutive chunks of one sequence."""
-    first = chunks[0]
-    weights = ([c.blendshapes for c in chunks] if all(c.blendshapes is not None for c in chunks) else None)
-    return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
-                    [lab for c in chunks for lab in c.labels], first.fps, first.units,
-                    blendshapes=None if weights is None else np.concatenate(weights))

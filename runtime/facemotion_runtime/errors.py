@@ -40,3 +40,7 @@ class OutputError(FaceMotionError):
 
 class InputError(FaceMotionError):
     """An argument or a landmark-track source has the wrong type, shape or range, or holds NaN/inf."""
+
+
+class FitError(FaceMotionError):
+    """A mesh cannot be fitted: not a face, not a surface, or landmarks that do not fit it."""

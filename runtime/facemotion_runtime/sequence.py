@@ -11,6 +11,7 @@ atomic (temporary file or folder, then rename).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -104,3 +105,30 @@ class Sequence:
             raise FaceMotionError(f"sequence file {path} does not exist") from None
         except (OSError, KeyError, ValueError) as exc:
             raise FaceMotionError(f"{path} is not a facemotion .npz sequence ({exc})") from None
+
+
+def collect(chunks: Iterable[Sequence], total: int) -> Sequence:
+    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
+    out, weights, labels, t, first = None, None, [], 0, None
+    for c in chunks:
+        if out is None:
+            first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
+            if c.blendshapes is not None:
+                weights = np.empty((total, c.blendshapes.shape[1]), dtype=np.float32)
+        out[t:t + c.num_frames] = c.vertices
+        if weights is not None:
+            weights[t:t + c.num_frames] = c.blendshapes
+        labels += c.labels
+        t += c.num_frames
+    if first is None or t != total:
+        raise InputError(f"internal error: {t} frames produced, {total} expected")
+    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights)
+
+
+def concat(chunks: list[Sequence]) -> Sequence:
+    """Join consecutive chunks of one sequence."""
+    first = chunks[0]
+    weights = ([c.blendshapes for c in chunks] if all(c.blendshapes is not None for c in chunks) else None)
+    return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
+                    [lab for c in chunks for lab in c.labels], first.fps, first.units,
+                    blendshapes=None if weights is None else np.concatenate(weights))
