@@ -136,8 +136,8 @@ def test_transfer_to_streams_what_transfer_returns(fm, tmp_path, monkeypatch):
     np.testing.assert_array_equal(Sequence.load(path).vertices, whole.vertices)
     # frames reach the writer chunk by chunk while the rest is still to be decoded (never all at once)
     decoded, seen = [], []
-    real_decode = fm.decode
-    monkeypatch.setattr(fm, "decode", lambda d, chunk=4: decoded.append(len(d)) or real_decode(d, chunk))
+    real_decode = fm.decoder.decode
+    monkeypatch.setattr(fm.decoder, "decode", lambda d, chunk=None: decoded.append(len(d)) or real_decode(d, chunk))
 
     class Spy(ChunkWriter):
         def _add(self, chunk):
@@ -242,13 +242,13 @@ def test_a_failed_run_removes_the_folders_it_created(fm, tmp_path, monkeypatch):
     """D19a: `--out new/a/b/o.npz` failing half-way left new/a/b."""
     calls = []
 
-    def failing_decode(d, chunk=4):
+    def failing_decode(d, chunk=None):
         calls.append(1)
         if len(calls) > 2:
             raise InputError("decoder failed half-way")
         return np.zeros((len(d), 162, 3), dtype=np.float32)
 
-    monkeypatch.setattr(fm, "decode", failing_decode)
+    monkeypatch.setattr(fm.decoder, "decode", failing_decode)
     for name in ("o.npz", "o.glb", "frames"):
         with pytest.raises(InputError, match="half-way"):
             fm.generate_to(tmp_path / "new" / "a" / "b" / name, ["neutral", "eyebrow", "neutral"], frames=40,
