@@ -262,3 +262,19 @@ class AtomicDir:
             shutil.rmtree(self.tmp, ignore_errors=True)
         remove_created(self._created)
         self._created = []
+
+
+class ClosingWriter:
+    """``with`` support for a writer with ``close()``, ``abort()`` and a ``_closed`` flag: a normal exit closes
+    (writes) it, an exception aborts it (nothing is left behind)."""
+
+    _closed: bool
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()

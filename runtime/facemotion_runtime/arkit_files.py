@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_path
+from ._atomic import ClosingWriter, atomic_path
 from .arkit_names import ARKIT_INDEX, ARKIT_NAMES
 from .errors import InputError, OutputError
 
@@ -114,7 +114,7 @@ def parse_llf_timecode(code: str, rate: int) -> float:
     return h * 3600 + m * 60 + s + f / rate
 
 
-class _ChunkFile:
+class _ChunkFile(ClosingWriter):
     """A text file written chunk by chunk into a temporary sibling, renamed on :meth:`close`."""
 
     def __init__(self, path: str | os.PathLike) -> None:
@@ -137,15 +137,6 @@ class _ChunkFile:
             self.abort()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
     def _finish(self) -> None:  # the closing text of the format
         pass

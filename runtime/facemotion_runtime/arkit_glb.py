@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import ClosingWriter
 from .arkit_files import _chunk_weights
 from .arkit_names import ARKIT_NAMES
 from .errors import InputError, OutputError
@@ -25,7 +26,7 @@ from .gltf import NORMAL_MODES, UNIT_TO_METRES, vertex_normals
 from .morph_glb import write_morph_glb
 
 
-class ArkitGlbWriter:
+class ArkitGlbWriter(ClosingWriter):
     """Stream ``(t, 52)`` ARKit weight chunks into a ``.glb`` whose morph targets are the 52 shapes.
 
     ``base`` (N, 3) the neutral face and ``deltas`` (52, N, 3) its ARKit shapes in ``units``; ``faces``
@@ -76,15 +77,6 @@ class ArkitGlbWriter:
         """Drop everything; no file is written."""
         self._closed = True
         self._chunks = []
-
-    def __enter__(self) -> ArkitGlbWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
     def close(self) -> Path:
         """Write the ``.glb`` (atomically) and return its path."""

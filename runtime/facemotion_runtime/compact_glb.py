@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import ClosingWriter
 from .errors import InputError, OutputError
 from .glb_io import AtomicSpool
 from .gltf import NORMAL_MODES, UNIT_TO_METRES, GlbWriter, vertex_normals
@@ -106,7 +107,7 @@ def _smallest_rank(c, w, v, lo: int, tol: float) -> int:
     return hi
 
 
-class CompactGlbWriter:
+class CompactGlbWriter(ClosingWriter):
     """Stream a dense sequence into a compact ``.glb`` (a morph-target basis plus weights).
 
     ``faces`` (F, 3); ``base`` (N, 3) in ``units`` (default: the first frame added). Frames come through
@@ -201,15 +202,6 @@ class CompactGlbWriter:
             self.abort()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
-
-    def __enter__(self) -> CompactGlbWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
     def close(self) -> Path:
         """Choose the rank, write the ``.glb`` atomically and return its path."""

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from . import normals
-from ._atomic import absolute, atomic_path, os_error, prepare_parent, remove_created
+from ._atomic import ClosingWriter, absolute, atomic_path, os_error, prepare_parent, remove_created
 from .errors import InputError, OutputError
 from .limits import check_fps
 from .units import UNITS
@@ -80,7 +80,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return normals.vertex_normals(vertices, faces, undefined=(0.0, 0.0, 1.0)).astype(np.float32)
 
 
-class GlbWriter:
+class GlbWriter(ClosingWriter):
     """Stream a 4D sequence into a ``.glb`` with bounded memory.
 
     ``faces`` (F, 3) triangles; ``base`` (N, 3) the rest mesh in ``units`` (default: the first frame
@@ -208,15 +208,6 @@ class GlbWriter:
         self._spool.close()
         remove_created(self._created)
         self._created = []
-
-    def __enter__(self) -> GlbWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
     def close(self) -> Path:
         """Write the ``.glb`` (atomically) and return its path."""
