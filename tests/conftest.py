@@ -23,6 +23,22 @@ def ict_dir() -> Path:
     return ICT_DIR
 
 
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """The stand-in models folder (tests/_standins.py), built once per session; read-only."""
+    from _standins import cached_models
+
+    return cached_models(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def fm(models):
+    """A FaceMotion on the stand-in models, one thread (a test module may define its own)."""
+    from facemotion_runtime import FaceMotion
+
+    return FaceMotion.load(models, threads=1)
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory, monkeypatch):
     """Keep caches out of the user's home unless a test or CI sets FACEMOTION_CACHE itself."""

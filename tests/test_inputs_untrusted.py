@@ -14,23 +14,12 @@ import zipfile
 
 import numpy as np
 import pytest
-from _standins import cached_models
-from facemotion_runtime import FaceMotion, cli
+from facemotion_runtime import cli
 from facemotion_runtime.errors import FaceMotionError, InputError, MeshError
 from facemotion_runtime.mesh_io import read_mesh, write_mesh
 from facemotion_runtime.tracks import read_track
 
 PROGRESS = re.compile(r"\d+/\d+ \[")  # a tqdm progress line (the output layer's), not a message
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    return cached_models(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def fm(models):
-    return FaceMotion.load(models, threads=1)
 
 
 def run_cli(capsys, *args) -> tuple[int, str]:

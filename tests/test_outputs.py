@@ -10,21 +10,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-from _standins import cached_models
-from facemotion_runtime import FaceMotion, Sequence, _atomic, writers
+from facemotion_runtime import Sequence, _atomic, writers
 from facemotion_runtime.errors import InputError, OutputError
 from facemotion_runtime.writers.base import ChunkWriter
 from facemotion_runtime.writers.frames import MARKER
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    return cached_models(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def fm(models):
-    return FaceMotion.load(models, threads=1)
 
 
 def _seq(frames: int = 5, shift: float = 0.0) -> Sequence:

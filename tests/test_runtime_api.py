@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import onnxruntime as ort
 import pytest
-from _standins import LABELS, cached_models, prototypes
+from _standins import LABELS, prototypes
 from facemotion_runtime import FaceMotion, Sequence
 from facemotion_runtime.errors import InputError, LabelError, MeshError, OutputError, TopologyError
 from facemotion_runtime.mesh_io import Mesh, write_mesh
@@ -15,16 +15,6 @@ from facemotion_runtime.motion import landmark_track
 from facemotion_runtime.normalise import normalise
 from facemotion_runtime.sphere import normalise_point
 from facemotion_runtime.srvf import resample_srvf, to_unit
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    return cached_models(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def fm(models):
-    return FaceMotion.load(models, threads=1)
 
 
 def _rotation(deg: float) -> np.ndarray:
