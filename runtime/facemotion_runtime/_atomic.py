@@ -50,6 +50,20 @@ def os_error(path: Path | str, exc: OSError) -> OutputError:
     return OutputError(f"cannot write {path}: {reason}; {hint}")
 
 
+@contextlib.contextmanager
+def abort_on_error(path: Path | str, abort: Callable[[], None]) -> Iterator[None]:
+    """Run the block; on any exception call ``abort()`` first (nothing is left behind), and turn an
+    ``OSError`` into the one-line :class:`OutputError` of :func:`os_error`."""
+    try:
+        yield
+    except OSError as exc:
+        abort()
+        raise os_error(path, exc) from None
+    except BaseException:
+        abort()
+        raise
+
+
 def absolute(path: str | os.PathLike) -> Path:
     """``path`` made absolute and normalised (``a/..`` folded) without resolving symbolic links."""
     return Path(os.path.abspath(os.fspath(path)))
@@ -245,15 +259,9 @@ class AtomicDir:
         self._last = last
 
     def commit(self) -> Path:
-        try:
+        with abort_on_error(self.path, self.abort):
             _publish(self.tmp, 0o777)
             replace_dir(self.tmp, self._target, self._may_replace, self._last)
-        except OSError as exc:
-            self.abort()
-            raise os_error(self.path, exc) from None
-        except BaseException:
-            self.abort()
-            raise
         self._created = []
         return self.path
 

@@ -41,7 +41,15 @@ from pathlib import Path
 import numpy as np
 
 from . import normals
-from ._atomic import ClosingWriter, absolute, atomic_path, os_error, prepare_parent, remove_created
+from ._atomic import (
+    ClosingWriter,
+    abort_on_error,
+    absolute,
+    atomic_path,
+    os_error,
+    prepare_parent,
+    remove_created,
+)
 from .errors import InputError, OutputError
 from .limits import check_fps
 from .units import UNITS
@@ -216,16 +224,10 @@ class GlbWriter(ClosingWriter):
         if not self.labels:
             self.abort()
             raise InputError("no frames were added; a glTF animation needs at least one frame")
-        try:
+        with abort_on_error(self.path, self.abort):
             if self._pending is not None:
                 self._write_targets(np.array([self._pending[0]]), self._pending[1][None])
             path = self._write_file()
-        except OSError as exc:
-            self.abort()
-            raise os_error(self.path, exc) from None
-        except BaseException:
-            self.abort()
-            raise
         self._created = []  # they hold the file now
         self.abort()
         return path

@@ -21,7 +21,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .._atomic import os_error
+from .._atomic import abort_on_error, os_error
 from ..errors import OutputError
 
 
@@ -105,14 +105,8 @@ class ChunkWriter:
             self.abort()
             raise OutputError(f"internal error: {self.frames_written} frames written to {self.path}, "
                               f"{self.info.frames} announced")
-        try:
+        with abort_on_error(self.path, self.abort):
             self._commit()
-        except OSError as exc:
-            self.abort()
-            raise os_error(self.path, exc) from None
-        except BaseException:
-            self.abort()
-            raise
         self._done = True
         return self.path
 
