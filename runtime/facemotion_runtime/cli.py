@@ -8,6 +8,7 @@
     facemotion transfer --source TRACK.npz|FOLDER --out OUT [--mesh M] [--source-units mm] [--fps R]
     facemotion retarget --character AVATAR.glb (--sequence LABELS | --weights W.json|W.csv) --out OUT.glb
     facemotion fit --mesh my_head.obj [--landmarks LM.json] [--units mm] --out my_head.fit.npz
+    facemotion web --out site/ [--models DIR] [--decoder linear|rig] [--serve] [--port 8000]
 
 ``--mesh`` of generate/transfer is a mesh in the model topology or a fitted face (``.fit.npz``, any
 topology: outputs are then in that mesh's own vertices and faces).
@@ -92,7 +93,30 @@ def parser() -> argparse.ArgumentParser:
                    help="68 Multi-PIE landmarks: vertex indices or x y z points (.json/.npy/.txt)")
     p.add_argument("--units", choices=["mm", "cm", "m"], default="mm", help="units of --mesh (default mm)")
     p.add_argument("--out", type=Path, required=True, help="the fitted face to write (.fit.npz)")
+    _web_parser(sub)
     return ap
+
+
+def _web_parser(sub) -> None:
+    p = sub.add_parser("web", help="build the web page (models + onnxruntime-web + three.js) into a folder")
+    p.add_argument("--out", type=Path, required=True, help="the site folder to write")
+    p.add_argument("--models", type=Path, default=None, help="models folder (default: the bundled models)")
+    p.add_argument("--decoder", choices=["linear", "rig"], default=None,
+                   help="decoder kind the page runs (default: the bundle's)")
+    p.add_argument("--sources", type=Path, default=None, help="the page's sources (default: the checkout's web/)")
+    p.add_argument("--serve", action="store_true", help="then serve it (cross-origin isolation headers)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+
+
+def _web(args: argparse.Namespace) -> None:
+    from .web_serve import serve
+    from .web_site import build_site
+
+    build_site(args.out, args.models, decoder=args.decoder, sources=args.sources)
+    print(f"wrote {args.out}", file=sys.stderr)
+    if args.serve:
+        serve(args.out, args.host, args.port)
 
 
 def _retarget_parser(sub) -> None:
@@ -201,6 +225,8 @@ def run(args: argparse.Namespace) -> None:
         return _info(args.models, args.threads)
     if args.command == "retarget":
         return _retarget(args)
+    if args.command == "web":
+        return _web(args)
     if args.command in ("generate", "transfer"):
         _check_outputs(args)
     from .api import FaceMotion

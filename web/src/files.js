@@ -1,0 +1,72 @@
+// Downloads of the page: the ARKit weights as the runtime's JSON and Live Link Face CSV
+// (facemotion_runtime.arkit_files layouts: names, columns and order come from web.json), and a GLB of
+// the face with its 52 ARKit shapes as morph targets, played by the decoder's coefficients.
+import * as THREE from "three";
+import { GLTFExporter } from "three/addons/exporters/GLTFExporter.js";
+
+/** facemotion ARKit JSON text of weights (T x 52). */
+export function arkitJson(meta, weights, T, fps, labels) {
+  const rows = [];
+  for (let t = 0; t < T; t++) {
+    rows.push("[" + Array.from(weights.subarray(t * 52, (t + 1) * 52), (x) => String(Number(x.toPrecision(7)))).join(",") + "]");
+  }
+  const head = JSON.stringify({ format: "facemotion-arkit", version: 1, fps, names: meta.arkit_names }).slice(0, -1);
+  return `${head}, "weights": [\n${rows.join(",\n")}\n], "labels": ${JSON.stringify(labels)}, "num_frames": ${T}}\n`;
+}
+
+function pad(n, w) { return String(n).padStart(w, "0"); }
+
+/** Live Link Face timecodes HH:MM:SS:FF.mmm of T frames at fps (arkit_files.llf_timecodes). */
+export function llfTimecodes(T, fps) {
+  const rate = fps <= 30 ? 30 : 60, out = [];
+  for (let i = 0; i < T; i++) {
+    const milli = Math.round((i / fps) * rate * 1000);
+    const whole = Math.floor(milli / 1000), sub = milli % 1000;
+    const seconds = Math.floor(whole / rate), ff = whole % rate;
+    const hh = Math.floor(seconds / 3600), mm = Math.floor((seconds % 3600) / 60), ss = seconds % 60;
+    out.push(`${pad(hh, 2)}:${pad(mm, 2)}:${pad(ss, 2)}:${pad(ff, 2)}.${pad(sub, 3)}`);
+  }
+  return out;
+}
+
+/** Live Link Face take CSV text of weights (T x 52). */
+export function arkitCsv(meta, arrays, weights, T, fps) {
+  const cols = meta.llf_columns, rotations = cols.length - 2 - 52, order = arrays.llf_to_arkit;
+  const codes = llfTimecodes(T, fps), lines = [cols.join(",")];
+  for (let t = 0; t < T; t++) {
+    const vals = Array.from(order, (a) => weights[t * 52 + a].toFixed(8));
+    lines.push(`${codes[t]},${52 + rotations},${vals.join(",")}${",0".repeat(rotations)}`);
+  }
+  return lines.join("\n") + "\n";
+}
+
+/** A GLB (ArrayBuffer): the face, its 52 ARKit shapes as morph targets, an animation of `coefficients`. */
+export async function faceGlb(meta, arrays, coefficients, T, fps) {
+  const n3 = 3 * meta.num_vertices;
+  const geometry = new THREE.BufferGeometry();
+  geometry.setAttribute("position", new THREE.BufferAttribute(Float32Array.from(arrays.neutral), 3));
+  geometry.setIndex(new THREE.BufferAttribute(Uint32Array.from(arrays.faces), 1));
+  geometry.morphAttributes.position = meta.arkit_names.map(
+    (_, s) => new THREE.BufferAttribute(arrays.shapes.slice(s * n3, (s + 1) * n3), 3));
+  geometry.morphTargetsRelative = true;
+  geometry.computeVertexNormals();
+  const mesh = new THREE.Mesh(geometry, new THREE.MeshStandardMaterial({ color: 0xd9b8a3 }));
+  mesh.name = "face";
+  mesh.updateMorphTargets();
+  mesh.morphTargetDictionary = Object.fromEntries(meta.arkit_names.map((n, i) => [n, i]));
+  const times = Float32Array.from({ length: T }, (_, t) => t / fps);
+  const track = new THREE.NumberKeyframeTrack("face.morphTargetInfluences", times, Float32Array.from(coefficients));
+  const clip = new THREE.AnimationClip("facemotion", -1, [track]);
+  const scene = new THREE.Scene();
+  scene.add(mesh);
+  return new GLTFExporter().parseAsync(scene, { binary: true, animations: [clip] });
+}
+
+/** Offer `data` (string or ArrayBuffer) as a download named `name`. */
+export function download(data, name, type) {
+  const url = URL.createObjectURL(new Blob([data], { type }));
+  const a = document.createElement("a");
+  a.href = url; a.download = name;
+  document.body.appendChild(a); a.click(); a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
