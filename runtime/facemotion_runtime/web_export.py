@@ -15,6 +15,8 @@ the decoder and everything around the generator as little-endian typed arrays in
   coefficients (52,), ``"landmarks"``: the landmark displacement (204,)); ``weights_gram`` is its ``G`` over
   the ``weights_free`` unknowns, the box ``[weights_lo, weights_hi]`` (the same normal equations
   :mod:`.decoders` solves);
+* ``decode.onnx`` (:mod:`.web_graph`): ``coefficients @ shapes + neutral``, the dense frames as onnxruntime-web
+  runs them (the page can also do the same product in JavaScript, ``decode: "js"``);
 * ``noise`` (seeds, transitions, latent) float32: numpy's :func:`~.compose.noise` of seeds
   ``0 .. noise_seeds - 1``, so a seed in that range gives the page the same latent vectors as Python
   (the noise of ``k`` transitions is the first ``k`` rows of the longest draw);
@@ -39,8 +41,10 @@ from .compose import noise
 from .decoders import LinearDecoder, RigDecoder
 from .errors import InputError, ModelError
 from .models import GENERATOR_FILE
+from .web_graph import decode_graph_bytes
 
 WEB_FORMAT = "facemotion-web-v1"
+DECODE_GRAPH = "decode.onnx"
 WEB_KINDS = ("linear", "rig")
 NOISE_SEEDS = 64
 NOISE_TRANSITIONS = 16
@@ -83,6 +87,7 @@ def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOIS
             "frames": frames, "weights_from": weights_from, "weights_lo": solver.lo, "weights_hi": solver.hi,
             "noise_seeds": int(noise_seeds), "noise_transitions": int(noise_transitions),
             "arkit_names": list(ARKIT_NAMES), "llf_columns": list(LLF_COLUMNS), "generator": GENERATOR_FILE,
+            "decode_graph": DECODE_GRAPH,
             "num_vertices": int(len(fm.face.vertices))}
     return meta, arrays
 
@@ -102,7 +107,8 @@ def _pack(arrays: dict) -> tuple[dict, bytes]:
 
 def export_web_models(out_dir: str | os.PathLike, models_dir: str | os.PathLike | None = None, *,
                       decoder: str | None = None) -> Path:
-    """Write ``web.json``, ``web.bin`` and ``generator.onnx`` of a bundle into ``out_dir``; returns it."""
+    """Write ``web.json``, ``web.bin``, ``generator.onnx`` and ``decode.onnx`` (:mod:`.web_graph`) of a bundle
+    into ``out_dir``; returns it."""
     from .api import FaceMotion
 
     fm = FaceMotion.load(models_dir, threads=1, decoder=decoder)
@@ -112,7 +118,9 @@ def export_web_models(out_dir: str | os.PathLike, models_dir: str | os.PathLike 
     layout, blob = _pack(arrays)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    graph = decode_graph_bytes(*arrays["shapes"].shape)
     for name, data in (("web.bin", blob), (GENERATOR_FILE, (fm.bundle.directory / GENERATOR_FILE).read_bytes()),
+                       (DECODE_GRAPH, graph),
                        ("web.json", json.dumps({**meta, "arrays": layout}, indent=1).encode())):
         with atomic_path(out / name) as tmp:
             Path(tmp).write_bytes(data)

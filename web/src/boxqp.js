@@ -7,29 +7,24 @@ const MAX_ACTIVE_SET_ITERS = 25;
 const FISTA_ITERS = 3000;
 const KKT_TOL = 1e-7;
 
-/** Solve A x = b in place-free form (A: s x s row-major Float64Array), Gaussian elimination with pivoting. */
-function solve(A, b, s) {
-  const M = Float64Array.from(A), x = Float64Array.from(b);
-  for (let c = 0; c < s; c++) {
-    let p = c;
-    for (let r = c + 1; r < s; r++) if (Math.abs(M[r * s + c]) > Math.abs(M[p * s + c])) p = r;
-    if (p !== c) {
-      for (let j = 0; j < s; j++) { const t = M[c * s + j]; M[c * s + j] = M[p * s + j]; M[p * s + j] = t; }
-      const t = x[c]; x[c] = x[p]; x[p] = t;
-    }
-    const d = M[c * s + c];
-    for (let r = c + 1; r < s; r++) {
-      const f = M[r * s + c] / d;
-      if (f === 0) continue;
-      for (let j = c; j < s; j++) M[r * s + j] -= f * M[c * s + j];
-      x[r] -= f * x[c];
+/** Cholesky factor L (lower, row-major m x m) of the SPD matrix A, in place in a copy. */
+function cholesky(A, m) {
+  const L = new Float64Array(m * m);
+  for (let i = 0; i < m; i++) {
+    for (let j = 0; j <= i; j++) {
+      let acc = A[i * m + j];
+      for (let k = 0; k < j; k++) acc -= L[i * m + k] * L[j * m + k];
+      L[i * m + j] = i === j ? Math.sqrt(Math.max(acc, 1e-300)) : acc / L[j * m + j];
     }
   }
-  for (let r = s - 1; r >= 0; r--) {
-    let acc = x[r];
-    for (let j = r + 1; j < s; j++) acc -= M[r * s + j] * x[j];
-    x[r] = acc / M[r * s + r];
-  }
+  return L;
+}
+
+/** Solve L L' x = b (L from cholesky). */
+function cholSolve(L, b, m) {
+  const x = Float64Array.from(b);
+  for (let i = 0; i < m; i++) { let acc = x[i]; for (let k = 0; k < i; k++) acc -= L[i * m + k] * x[k]; x[i] = acc / L[i * m + i]; }
+  for (let i = m - 1; i >= 0; i--) { let acc = x[i]; for (let k = i + 1; k < m; k++) acc -= L[k * m + i] * x[k]; x[i] = acc / L[i * m + i]; }
   return x;
 }
 
@@ -72,9 +67,10 @@ export function boxQpSolver(gram, s, lo, hi) {
   for (let i = 0; i < s; i++) for (let j = 0; j < s; j++) G[i * s + j] = gram[i * s + j] / scale[i] / scale[j];
   const loS = scale.map((x) => lo * x), hiS = scale.map((x) => hi * x);
   let lmax = null;
+  const full = cholesky(G, s); // the unconstrained start of every frame
   return function solveFrame(cRaw) {
     const c = cRaw.map((x, i) => x / scale[i]);
-    let u = solve(G, c, s);
+    let u = cholSolve(full, c, s);
     let lower = null, upper = null;
     for (let it = 0; it < MAX_ACTIVE_SET_ITERS; it++) {
       const g = gradient(G, u, c, s);
@@ -82,19 +78,20 @@ export function boxQpSolver(gram, s, lo, hi) {
       for (let i = 0; i < s; i++) { const guess = u[i] - g[i]; nl[i] = guess <= loS[i]; nu[i] = guess >= hiS[i] && !nl[i]; }
       if (it && nl.every((x, i) => x === lower[i]) && nu.every((x, i) => x === upper[i])) break;
       lower = nl; upper = nu;
-      const M = new Float64Array(s * s), rhs = new Float64Array(s);
-      const bound = new Float64Array(s);
-      for (let i = 0; i < s; i++) bound[i] = nl[i] ? loS[i] : nu[i] ? hiS[i] : 0;
-      for (let i = 0; i < s; i++) {
-        const fixed = nl[i] || nu[i];
-        if (fixed) { M[i * s + i] = 1; rhs[i] = bound[i]; continue; }
+      // free unknowns: G_FF u_F = c_F - G_FA u_A (a Cholesky solve of the free block); fixed: their bound
+      const bound = new Float64Array(s), freeIdx = [];
+      for (let i = 0; i < s; i++) { bound[i] = nl[i] ? loS[i] : nu[i] ? hiS[i] : 0; if (!nl[i] && !nu[i]) freeIdx.push(i); }
+      const m = freeIdx.length, M = new Float64Array(m * m), rhs = new Float64Array(m);
+      for (let a = 0; a < m; a++) {
+        const i = freeIdx[a];
         let acc = c[i];
-        for (let j = 0; j < s; j++) {
-          if (nl[j] || nu[j]) acc -= bound[j] * G[j * s + i]; else M[i * s + j] = G[i * s + j];
-        }
-        rhs[i] = acc;
+        for (let j = 0; j < s; j++) if (bound[j] !== 0) acc -= bound[j] * G[j * s + i];
+        rhs[a] = acc;
+        for (let b = 0; b < m; b++) M[a * m + b] = G[i * s + freeIdx[b]];
       }
-      u = solve(M, rhs, s);
+      const uf = m ? cholSolve(cholesky(M, m), rhs, m) : rhs;
+      u = bound;
+      for (let a = 0; a < m; a++) u[freeIdx[a]] = uf[a];
     }
     u = u.map((x, i) => Math.min(Math.max(x, loS[i]), hiS[i]));
     const g = gradient(G, u, c, s);

@@ -23,13 +23,15 @@ export async function loadModels(base = "models/") {
   }
   ort.env.wasm.wasmPaths = new URL("vendor/ort/", document.baseURI).href;
   ort.env.wasm.numThreads = wasmThreads();
-  const session = await ort.InferenceSession.create(base + meta.generator, { executionProviders: ["wasm"] });
-  return new Pipeline(meta, a, session);
+  const options = { executionProviders: ["wasm"] };
+  const session = await ort.InferenceSession.create(base + meta.generator, options);
+  const decodeSession = await ort.InferenceSession.create(base + meta.decode_graph, options);
+  return new Pipeline(meta, a, session, decodeSession);
 }
 
 export class Pipeline {
-  constructor(meta, arrays, session) {
-    this.meta = meta; this.a = arrays; this.session = session;
+  constructor(meta, arrays, session, decodeSession) {
+    this.meta = meta; this.a = arrays; this.session = session; this.decodeSession = decodeSession;
     this.labels = meta.labels;
     this.N = meta.num_vertices;
     this.K = arrays.landmarks.length;
@@ -38,6 +40,8 @@ export class Pipeline {
     arrays.landmarks.forEach((v, i) => { for (let c = 0; c < 3; c++) nl[3 * i + c] = arrays.neutral[3 * v + c]; });
     this.neutralLandmarks = nl;
     this.free = arrays.weights_free;
+    this.shapesTensor = new ort.Tensor("float32", arrays.shapes, [52, 3 * this.N]);
+    this.neutralTensor = new ort.Tensor("float32", arrays.neutral, [1, 3 * this.N]);
     this.solve = boxQpSolver(arrays.weights_gram, this.free.length, meta.weights_lo, meta.weights_hi);
   }
 
@@ -96,8 +100,15 @@ export class Pipeline {
     return { coefficients, weights };
   }
 
-  /** Frame vertices (T x N x 3, float32 mm): neutral + coefficients @ shapes (four frames per pass over a shape). */
-  vertices(coefficients, T) {
+  /** Frame vertices (T x N x 3, float32 mm) by decode.onnx: coefficients @ shapes + neutral. */
+  async verticesOnnx(coefficients, T) {
+    const feeds = { coefficients: new ort.Tensor("float32", coefficients, [T, 52]),
+                    shapes: this.shapesTensor, neutral: this.neutralTensor };
+    return (await this.decodeSession.run(feeds)).vertices.data;
+  }
+
+  /** The same in JavaScript (four frames per pass over a shape). */
+  verticesJs(coefficients, T) {
     const n3 = 3 * this.N, S = 52, shapes = this.a.shapes, neutral = this.a.neutral, B = 4;
     const out = new Float32Array(T * n3), acc = Array.from({ length: B }, () => new Float64Array(n3));
     for (let t0 = 0; t0 < T; t0 += B) {
@@ -121,8 +132,9 @@ export class Pipeline {
     return out;
   }
 
-  /** Generate a label sequence: {track (Float64 T x 68 x 3), vertices, coefficients, weights, frames, ms}. */
-  async generate({ labels, frames = this.meta.frames, seed = 0, z = null }) {
+  /** Generate a label sequence: {track (Float64 T x 68 x 3), vertices, coefficients, weights, frames, ms};
+   *  decode: "onnx" (decode.onnx in onnxruntime-web, the default) or "js" (the same product in JavaScript). */
+  async generate({ labels, frames = this.meta.frames, seed = 0, z = null, decode = "onnx" }) {
     const t0 = performance.now();
     const ids = this.labelIds(labels);
     if (ids.length < 2) throw new Error("give at least two labels (one transition)");
@@ -137,7 +149,7 @@ export class Pipeline {
     const t2 = performance.now();
     const { coefficients, weights } = this.decodeFrames(track, T);
     const t3 = performance.now();
-    const vertices = this.vertices(coefficients, T);
+    const vertices = decode === "js" ? this.verticesJs(coefficients, T) : await this.verticesOnnx(coefficients, T);
     const t4 = performance.now();
     const names = labels;
     const frameLabels = [names[0]];

@@ -58,16 +58,28 @@ try {
     }, { labels: job.labels, frames: job.frames, seed: job.seed_check });
   }
   result.timings_ms = await page.evaluate(async ({ runs }) => {
-    const fm = window.facemotion, out = [], detail = [];
-    await fm.pipeline.generate({ labels: ["neutral", "mouth_open"], frames: 30, seed: 0 }); // warm-up
-    for (let i = 0; i < runs; i++) {
-      const t0 = performance.now();
-      const r = await fm.pipeline.generate({ labels: ["neutral", "mouth_open"], frames: 30, seed: i });
-      out.push(performance.now() - t0);
-      detail.push(r.ms);
+    const fm = window.facemotion, out = {};
+    for (const decode of ["onnx", "js"]) {
+      const total = [], detail = [];
+      await fm.pipeline.generate({ labels: ["neutral", "mouth_open"], frames: 30, seed: 0, decode }); // warm-up
+      for (let i = 0; i < runs; i++) {
+        const t0 = performance.now();
+        const r = await fm.pipeline.generate({ labels: ["neutral", "mouth_open"], frames: 30, seed: i, decode });
+        total.push(performance.now() - t0);
+        detail.push(r.ms);
+      }
+      out[decode] = { total, detail };
     }
-    return { total: out, detail };
+    return out;
   }, { runs: job.timing_runs || 5 });
+  if (job.js_parity) {
+    result.generated_js = await page.evaluate(async ({ labels, frames, zB64 }) => {
+      const raw = Uint8Array.from(atob(zB64), (c) => c.charCodeAt(0));
+      const fm = window.facemotion;
+      const r = await fm.pipeline.generate({ labels, frames, z: new Float32Array(raw.buffer), decode: "js" });
+      return { T: r.T, track: fm.b64(r.track), vertices: fm.b64(r.vertices), weights: fm.b64(r.weights) };
+    }, { labels: job.labels, frames: job.frames, zB64: job.z_b64 });
+  }
   if (job.shots_dir) {
     result.shots = [];
     await page.evaluate(async ({ labels, frames, zB64 }) => {
@@ -87,8 +99,12 @@ try {
       const raw = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
       const fm = window.facemotion, ch = await fm.onCharacter(new Blob([raw]));
       fm.setFrame(frame);
-      const m = ch.targets[0].mesh, dict = m.morphTargetDictionary;
-      return { matched: ch.matched, influences: Object.fromEntries(Object.entries(dict).map(([n, i]) => [n, m.morphTargetInfluences[i]])) };
+      const meshes = [];
+      ch.scene.traverse((o) => {
+        if (!o.isMesh || !o.morphTargetDictionary) return;
+        meshes.push(Object.fromEntries(Object.entries(o.morphTargetDictionary).map(([n, i]) => [n, o.morphTargetInfluences[i]])));
+      });
+      return { matched: ch.matched, meshes };
     }, { b64: readFileSync(job.character).toString("base64"), frame: job.character_frame || 0 });
   }
 } catch (e) {
