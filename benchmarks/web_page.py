@@ -62,11 +62,13 @@ def python_reference(fm: FaceMotion, z: np.ndarray, labels=LABELS, frames: int =
     return {"track": track, "vertices": np.asarray(seq.vertices), "weights": np.asarray(seq.blendshapes)}
 
 
-def run_page(job: dict, workdir: str | os.PathLike, site: Path | None = None, timeout: float = 600) -> dict:
-    """Build (unless ``site`` is given), serve and drive the page with ``job`` (see drive_page.mjs)."""
+def run_page(job: dict, workdir: str | os.PathLike, site: Path | None = None, timeout: float = 600,
+             isolated: bool = True) -> dict:
+    """Build (unless ``site`` is given), serve (``isolated``: with the cross-origin isolation headers) and
+    drive the page with ``job`` (see drive_page.mjs)."""
     work = Path(workdir)
     site = site or build_site(work / "site")
-    server = serve_in_thread(site)
+    server = serve_in_thread(site, isolated=isolated)
     try:
         job = {"chromium": CHROMIUM, "url": f"http://127.0.0.1:{server.server_address[1]}/index.html", **job}
         (work / "job.json").write_text(json.dumps(job))

@@ -217,6 +217,21 @@ def test_page_downloads_parse_as_the_runtime_files(page, tmp_path):
     assert np.abs(wj - ref["weights"]).max() < 1e-4 and np.abs(wc - ref["weights"]).max() < 1e-4
 
 
+def test_page_glb_reads_back_as_the_frames(fm, page, tmp_path):
+    """The page's GLB (52 ARKit shapes + coefficient animation, metres) replays the page's dense frames."""
+    from facemotion_runtime.gltf_read import read_glb
+
+    result, _, _ = page
+    path = tmp_path / "page.glb"
+    path.write_bytes(base64.b64decode(result["generated"]["glb"]))
+    glb = read_glb(path)
+    page_frames = web_page.page_arrays(result["generated"], len(fm.face.vertices))["vertices"]
+    frames = glb.frames() * 1e3
+    assert frames.shape == page_frames.shape
+    assert np.abs(frames - page_frames).max() < 1e-3
+    assert np.allclose(glb.times[:-1], np.arange(len(frames)) / 30.0, atol=1e-6)
+
+
 def test_page_drives_an_arkit_character_as_retarget_does(page):
     from facemotion_runtime.retarget import match_target
 
@@ -241,3 +256,18 @@ def test_page_transition_time_is_measured(page):
     for decode in ("onnx", "js"):
         t = result["timings_ms"][decode]["total"]
         assert len(t) == 3 and all(0 < x < 60_000 for x in t)
+
+
+def test_page_runs_single_threaded_without_isolation(fm, site, tmp_path):
+    """Served without COOP/COEP (a plain static host) the page says so and still computes the same frames."""
+    why = web_page.missing_tools()
+    if why:
+        pytest.skip(f"cannot run the page in a browser here: {why}")
+    job, z = web_page.parity_job(fm)
+    job["timing_runs"] = 0
+    result = web_page.run_page(job, tmp_path, site=site, isolated=False)
+    assert result["errors"] == []
+    assert result["crossOriginIsolated"] is False and "single thread" in result["threads"]
+    got = web_page.compare(web_page.page_arrays(result["generated"], len(fm.face.vertices)),
+                           web_page.python_reference(fm, z))
+    assert got["landmark_max_abs_mm"] < LANDMARK_TOL_MM and got["dense_max_abs_mm"] < DENSE_TOL_MM

@@ -24,11 +24,12 @@ ISOLATION_HEADERS = {"Cross-Origin-Opener-Policy": "same-origin", "Cross-Origin-
 class IsolatedHandler(SimpleHTTPRequestHandler):
     """Static files with :data:`ISOLATION_HEADERS`, JavaScript modules and WASM typed, nothing cached."""
 
+    isolated = True
     extensions_map = {**SimpleHTTPRequestHandler.extensions_map, ".mjs": "text/javascript",
                       ".js": "text/javascript", ".wasm": "application/wasm", ".json": "application/json"}
 
     def end_headers(self) -> None:
-        for k, v in ISOLATION_HEADERS.items():
+        for k, v in ISOLATION_HEADERS.items() if self.isolated else ():
             self.send_header(k, v)
         self.send_header("Cache-Control", "no-store")
         super().end_headers()
@@ -37,21 +38,30 @@ class IsolatedHandler(SimpleHTTPRequestHandler):
         pass
 
 
-def make_server(site: str | os.PathLike, host: str = "127.0.0.1", port: int = 8000) -> ThreadingHTTPServer:
-    """An HTTP server of ``site`` (port 0: a free one, see ``server.server_address``); not started."""
+class PlainHandler(IsolatedHandler):
+    """The same without the isolation headers (how a plain static host serves the page: one WASM thread)."""
+
+    isolated = False
+
+
+def make_server(site: str | os.PathLike, host: str = "127.0.0.1", port: int = 8000,
+                isolated: bool = True) -> ThreadingHTTPServer:
+    """An HTTP server of ``site`` (port 0: a free one, see ``server.server_address``); not started.
+    ``isolated=False`` leaves out the isolation headers."""
     root = Path(site)
     if not (root / "index.html").is_file():
         raise InputError(f"{root} has no index.html; build the site first: facemotion web --out {root}")
-    handler = functools.partial(IsolatedHandler, directory=str(root))
+    handler = functools.partial(IsolatedHandler if isolated else PlainHandler, directory=str(root))
     try:
         return ThreadingHTTPServer((host, port), handler)
     except OSError as exc:
         raise InputError(f"cannot listen on {host}:{port} ({exc.strerror}); pick another --port") from None
 
 
-def serve_in_thread(site: str | os.PathLike, host: str = "127.0.0.1", port: int = 0) -> ThreadingHTTPServer:
+def serve_in_thread(site: str | os.PathLike, host: str = "127.0.0.1", port: int = 0,
+                    isolated: bool = True) -> ThreadingHTTPServer:
     """:func:`make_server` running in a daemon thread (call ``shutdown()`` to stop it)."""
-    server = make_server(site, host, port)
+    server = make_server(site, host, port, isolated)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return server
 

@@ -40,22 +40,29 @@ export function arkitCsv(meta, arrays, weights, T, fps) {
   return lines.join("\n") + "\n";
 }
 
-/** A GLB (ArrayBuffer): the face, its 52 ARKit shapes as morph targets, an animation of `coefficients`. */
+const MM = 1e-3; // glTF is in metres, the models in mm
+
+/** A GLB (ArrayBuffer, metres): the face, its 52 ARKit shapes as morph targets, an animation of
+ *  `coefficients` (one key per frame plus a key at T / fps holding the last frame, as the runtime's .glb). */
 export async function faceGlb(meta, arrays, coefficients, T, fps) {
   const n3 = 3 * meta.num_vertices;
+  const metres = (a) => Float32Array.from(a, (x) => x * MM);
   const geometry = new THREE.BufferGeometry();
-  geometry.setAttribute("position", new THREE.BufferAttribute(Float32Array.from(arrays.neutral), 3));
+  geometry.setAttribute("position", new THREE.BufferAttribute(metres(arrays.neutral), 3));
   geometry.setIndex(new THREE.BufferAttribute(Uint32Array.from(arrays.faces), 1));
   geometry.morphAttributes.position = meta.arkit_names.map(
-    (_, s) => new THREE.BufferAttribute(arrays.shapes.slice(s * n3, (s + 1) * n3), 3));
+    (_, s) => new THREE.BufferAttribute(metres(arrays.shapes.subarray(s * n3, (s + 1) * n3)), 3));
   geometry.morphTargetsRelative = true;
   geometry.computeVertexNormals();
   const mesh = new THREE.Mesh(geometry, new THREE.MeshStandardMaterial({ color: 0xd9b8a3 }));
   mesh.name = "face";
   mesh.updateMorphTargets();
   mesh.morphTargetDictionary = Object.fromEntries(meta.arkit_names.map((n, i) => [n, i]));
-  const times = Float32Array.from({ length: T }, (_, t) => t / fps);
-  const track = new THREE.NumberKeyframeTrack("face.morphTargetInfluences", times, Float32Array.from(coefficients));
+  const times = Float32Array.from({ length: T + 1 }, (_, t) => t / fps);
+  const values = new Float32Array((T + 1) * 52);
+  values.set(coefficients.subarray(0, T * 52));
+  values.set(coefficients.subarray((T - 1) * 52, T * 52), T * 52);
+  const track = new THREE.NumberKeyframeTrack("face.morphTargetInfluences", times, values);
   const clip = new THREE.AnimationClip("facemotion", -1, [track]);
   const scene = new THREE.Scene();
   scene.add(mesh);

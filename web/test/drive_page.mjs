@@ -38,6 +38,7 @@ try {
     const fm = window.facemotion, r = await fm.generate({ labels, frames, z });
     return { T: r.T, track: fm.b64(r.track), vertices: fm.b64(r.vertices), weights: fm.b64(r.weights),
              coefficients: fm.b64(r.coefficients), ms: r.ms,
+             glb: fm.b64(new Uint8Array(await fm.files.faceGlb(fm.pipeline.meta, fm.pipeline.a, r.coefficients, r.T, 30))),
              csv: fm.files.arkitCsv(fm.pipeline.meta, fm.pipeline.a, r.weights, r.T, 30),
              json: fm.files.arkitJson(fm.pipeline.meta, r.weights, r.T, 30, r.labels) };
   }, { labels: job.labels, frames: job.frames, zB64: job.z_b64 });
@@ -57,7 +58,7 @@ try {
       return { track: fm.b64(r.track), numpyNoise: r.numpyNoise };
     }, { labels: job.labels, frames: job.frames, seed: job.seed_check });
   }
-  result.timings_ms = await page.evaluate(async ({ runs }) => {
+  if (job.timing_runs !== 0) result.timings_ms = await page.evaluate(async ({ runs }) => {
     const fm = window.facemotion, out = {};
     for (const decode of ["onnx", "js"]) {
       const total = [], detail = [];
