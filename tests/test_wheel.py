@@ -50,6 +50,10 @@ def test_wheel_installs_and_runs_without_torch(tmp_path, capsys):
     assert any(n.startswith("facemotion_runtime/srvf.py") for n in names)
     assert not [n for n in names if n.startswith(("training/", "export/", "tests/", "benchmarks/"))]
     assert not [n for n in names if n.endswith(".py") and ("torch" in Path(n).stem)]
+    # the page's JavaScript (web/: onnxruntime-web, three.js, the sources) stays out of the wheel
+    assert not [n for n in names if n.startswith("web/") or "node_modules" in n
+                or n.endswith((".js", ".mjs", ".wasm", ".html"))]
+    assert "facemotion_runtime/web_site.py" in names  # the build command ships; its sources do not
     shipped = (REPO / "models" / "manifest.json").is_file()
     if shipped:
         assert "facemotion_runtime/default_models/manifest.json" in names
