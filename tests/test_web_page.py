@@ -232,6 +232,16 @@ def test_page_glb_reads_back_as_the_frames(fm, page, tmp_path):
     assert np.allclose(glb.times[:-1], np.arange(len(frames)) / 30.0, atol=1e-6)
 
 
+def test_page_glb_passes_khronos_validator(page, tmp_path):
+    from test_gltf import _validate  # skips, with the reason, without node or gltf-validator
+
+    result, _, _ = page
+    path = tmp_path / "page.glb"
+    path.write_bytes(base64.b64decode(result["generated"]["glb"]))
+    issues = _validate(path)
+    assert issues["numErrors"] == 0, issues["messages"]
+
+
 def test_page_drives_an_arkit_character_as_retarget_does(page):
     from facemotion_runtime.retarget import match_target
 
