@@ -107,6 +107,7 @@ try {
       });
       return { matched: ch.matched, meshes };
     }, { b64: readFileSync(job.character).toString("base64"), frame: job.character_frame || 0 });
+    if (job.character_shot) await page.screenshot({ path: job.character_shot });
   }
 } catch (e) {
   errors.push(`driver: ${e.stack || e}`);
