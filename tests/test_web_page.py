@@ -37,7 +37,7 @@ def fm():
 
 # ------------------------------------------------------------------------------------------ no browser
 def test_exported_arrays_reproduce_the_runtime(fm):
-    """web.bin's decoder, neutral and noise give what the numpy runtime computes."""
+    """web.bin's decoder and noise give what the numpy runtime computes."""
     meta, a = web_arrays(fm)
     assert meta["decoder"] == fm.decoder.kind == "linear" and meta["labels"] == fm.labels
     track, _ = fm.landmark_track(["neutral", "happy"], seed=3)
@@ -45,15 +45,27 @@ def test_exported_arrays_reproduce_the_runtime(fm):
     coeff = ld.reshape(len(ld), -1) @ a["linear_map"]
     dense = fm.decode(ld)
     assert np.abs(coeff @ a["shapes"] - dense.reshape(len(ld), -1)).max() < 1e-3
-    weights = fm.blendshapes(ld, dense)
-    rhs = coeff.astype(np.float64) @ a["weights_rhs"]
-    free = a["weights_free"]
-    w = np.linalg.solve(a["weights_gram"], rhs.T).T  # unconstrained: equal where no bound is active
-    inside = ((weights[:, free] > 1e-3) & (weights[:, free] < 1 - 1e-3)).all(1)
-    if inside.any():
-        assert np.abs(w[inside] - weights[inside][:, free]).max() < 1e-4
     assert np.array_equal(a["noise"][7, :3], compose.noise(7, 3))  # numpy's draws: a seed's first rows
     assert np.array_equal(a["noise"][0, :1], compose.noise(0, 1))
+
+
+@pytest.mark.parametrize("kind", ["linear", "rig"])
+def test_exported_weight_system_gives_the_runtime_weights(kind):
+    """weights = box QP(weights_gram, input @ weights_rhs), input per ``weights_from``: the runtime's weights."""
+    from facemotion_runtime.arkit_solve import solve_box_qp
+
+    fm = FaceMotion.load(decoder=kind)
+    meta, a = web_arrays(fm)
+    track, _ = fm.landmark_track(["neutral", "surprise", "angry"], seed=5)
+    ld = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
+    x = ld.reshape(len(ld), -1) @ a["linear_map"] if meta["weights_from"] == "coefficients" else ld.reshape(len(ld), -1)
+    w = np.zeros((len(ld), 52))
+    w[:, a["weights_free"]] = solve_box_qp(a["weights_gram"], x.astype(np.float64) @ a["weights_rhs"])
+    assert meta["weights_from"] == ("landmarks" if kind == "rig" else "coefficients")
+    assert np.abs(w - fm.blendshapes(ld)).max() < 1e-5
+    if kind == "rig":
+        assert "linear_map" not in a and np.abs(w.astype(np.float32) @ a["shapes"]
+                                                - fm.decode(ld).reshape(len(ld), -1)).max() < 1e-3
 
 
 def test_decode_graph_is_valid_onnx_and_computes_the_frames(fm):
