@@ -81,13 +81,13 @@ def fused_decoder_onnx(setup: Setup) -> Path | None:
     from facemotion_runtime.mesh_io import faces_hash
 
     from export.export_decoder import export_fused_decoder
-    from export.fused_graph import DEFAULT_BLOCK, DENSE_MAX
+    from export.fused_graph import BLOCK, DECODE_CHUNK
 
     module = setup.decoder.torch_module
     h = hashlib.sha256()
     for t in module.state_dict().values():
         h.update(t.detach().cpu().numpy().tobytes())
-    h.update(f"{DEFAULT_BLOCK}-{DENSE_MAX}".encode())  # the graph's settings: a new setting, a new file
+    h.update(f"constant-channel-{BLOCK}-{DECODE_CHUNK}".encode())  # the graph's settings: a new setting, a new file
     path = bench_cache() / f"fused-decoder-{h.hexdigest()[:12]}.onnx"
     if not path.is_file():
         with torch.no_grad():

@@ -4,10 +4,11 @@ Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``disp
 (B, N, 3) mm; spiral neighbourhoods and up-sampling are Gathers on constant index tensors.
 
 A checkpoint is exported as :mod:`export.fused_graph` (the same function as the trained ``S2DDecoder`` with
-the first Linear and the up-samplings folded into the spiral convolutions: about a third of the FLOPs;
-its speed is measured in docs/performance.md) and checked against the torch decoder
-(max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph fast`` writes :class:`export.fast_graph.FastS2D`
-(the previous default), ``--graph plain`` the module as is.
+the first Linear, the up-samplings and the biases folded into the spiral convolutions: about a third of the
+FLOPs; its speed is measured by ``python -m benchmarks.decoder_graphs`` and in docs/performance.md) and
+checked against the torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph fast`` writes
+:class:`export.fast_graph.FastS2D` (the graph shipped before, kept as the benchmarks' baseline),
+``--graph plain`` the module as is (the reference graph).
 
     python -m export.export_decoder CHECKPOINT.pt models/decoder.onnx [--face models/face.ply] [--graph fused]
 """
@@ -47,12 +48,11 @@ def export_decoder(module: torch.nn.Module, path: str | os.PathLike, *, num_vert
 
 
 def export_fused_decoder(s2d: torch.nn.Module, path: str | os.PathLike, *, num_vertices: int, topology_hash: str,
-                         landmarks: np.ndarray, training_data: str = "", training_command: str = "",
-                         sparse: str = "auto") -> Path:
+                         landmarks: np.ndarray, training_data: str = "", training_command: str = "") -> Path:
     """Write an ``S2DDecoder`` as the fused graph (:mod:`export.fused_graph`) with the decoder contract."""
     import onnx
 
-    model = fused_model(fuse(s2d), sparse=sparse, num_landmarks=len(landmarks))
+    model = fused_model(fuse(s2d), num_landmarks=len(landmarks))
     if {n.op_type for n in model.graph.node} & FORBIDDEN_OPS:
         raise ValueError("the fused graph uses a forbidden op")
     meta = decoder_metadata(num_vertices, topology_hash, landmarks, training_data=training_data,

@@ -1,34 +1,39 @@
 """S2D-Dec as a *fused* ONNX graph: the same function as :class:`training.s2d.decoder.S2DDecoder` with about
-30 % of its FLOPs and fewer bytes moved.
+30 % of its FLOPs, no bias Adds and fewer bytes moved (what ``export.export_decoder`` writes).
 
-Two foldings, both exact up to float32 rounding (the folded weights are computed in float64):
+Three foldings, exact up to float32 rounding (the folded weights are computed in float64):
 
 * **first Linear into the first spiral conv.** ``fc`` and ``conv 1`` have no activation between them, so
-  ``conv1(fc(x))`` is one affine map ``204 -> V_4 * C_1``: one Gemm (``A_0``, ``b_0``; ``1 / in_scale`` folded
-  in).
+  ``conv1(fc(x))`` is one affine map ``204 -> V_4 * C_1``: one Gemm (``1 / in_scale`` folded in).
 * **each up-sampling into the next spiral conv.** Up-sampling is linear in the vertices and a spiral conv's
   Linear is linear in the channels, so they commute: with ``Z_s = h W_s`` on the *coarse* level
-  (``W_s`` = the conv weight of spiral position ``s``, one broadcast MatMul for all ``S`` positions), the
+  (``W_s`` = the conv weight of spiral position ``s``; one broadcast MatMul for all ``S`` positions), the
   fine output is ``y[v] = b + sum_{s, j} up_w[sp[v, s], j] * Z_s[up_idx[sp[v, s], j]]``: a sparse matrix
   ``A_k`` (``V_fine x S * V_coarse``, <= ``3 S`` non-zeros per row, ~21-22 after dropping zero weights and
   merging repeats) times ``Z`` (``S * V_coarse x B * C_out``). ``out_scale`` is folded into the last level.
+* **every bias into the weights, through a constant channel.** Each hidden level carries one extra channel
+  that is exactly 1 (the first Gemm's bias puts 1 there, ``ELU(1) = 1``); the next level's weight row of
+  that channel holds the bias (at spiral position 0) and a 1 that passes the constant on. It works because
+  every up-sampling row sums to 1, so the terms of spiral position 0 of a fine vertex sum to 1
+  (:func:`fuse` checks it). The graph has no Add: a bias Add on ``(V, B, 3)`` alone was 4-7 % of a run.
 
 Layout: vertex-major ``(V, B, C)`` inside the graph, so a row of ``Z`` is one coarse vertex and spiral
-position for *all* frames of the run (contiguous ``B * C_out`` floats): input ``(B, 68, 3)`` -> Gemm ->
-Transpose -> per level [MatMul ``Z``, sparse product, + bias, ELU] -> Transpose -> ``(B, N, 3)``.
+position for *all* frames of the run (contiguous ``B * C_out`` floats; the frames are in the M dimension of
+every MatMul, no loop over frames): input ``(B, 68, 3)`` -> Gemm + ELU -> Transpose -> per level [MatMul
+``Z``, sparse product + ELU] -> ``(N, B, 3)`` -> one Gather of 3-float rows (row ``v * B + b``, indices built
+from the run's batch size) -> ``(B, N, 3)``; that Gather was ~1.5x faster than the Transpose it replaces.
 
-The sparse product ``A_k Z`` (``sparse=``):
-
-* ``"gather"`` (standard ONNX): ``Gather`` the ``K`` rows of each fine vertex (``K`` = most non-zeros of a
-  row, zero-weight padding) to ``(V, K, B * C_out)`` and a batched ``MatMul`` with the ``(V, 1, K)`` weights,
-  in blocks of fine vertices (``block``, :data:`DEFAULT_BLOCK` gathered floats per frame) joined by a
-  ``Concat``: a block's gathered rows are still in the caches when its MatMul reads them, which made the
-  graph ~2x faster than one pair per level;
-* ``"dense"`` (standard ONNX): one ``MatMul`` with ``A_k`` stored dense -- for the coarse levels, where the
-  dense matrix is small, it is one kernel instead of two and moves less;
-  (onnxruntime's contrib ``SparseToDenseMatMul`` would need no gathered copy, but onnxruntime densifies
-  sparse initializers when it loads a model, so it only takes a sparse matrix fed at run time: not used.)
-* ``"auto"``: ``dense`` where ``A_k`` has at most :data:`DENSE_MAX` entries, else ``gather``.
+The sparse product ``A_k Z``: cut into blocks of about :data:`BLOCK` gathered floats per frame, each one
+``Gather`` of its ``K_b`` rows per fine vertex (``K_b`` = the block's most terms, zero-weight padding) to
+``(V_b, K_b, B * C_out)`` and one batched ``MatMul`` with its ``(V_b, 1, K_b)`` weights (+ the ELU, while the
+block is in the caches); a ``Concat`` joins the blocks. The fine vertices of the hidden levels are sorted
+by their number of terms (stable, so vertices of one count stay in mesh order; the order is folded into the
+next level's row indices), which makes the blocks' padding small; the last level stays in mesh order (sorting
+it too needs an un-permuting copy of the output, which cost more than the padding it saves). Alternatives
+measured and dropped (``python -m benchmarks.decoder_graphs`` and docs/performance.md): ``Mul`` +
+``ReduceSum`` over either axis, one weighted ``Gather`` per term, ``FusedMatMul`` (transA), a dense ``A_k``
+for the coarse levels, dense tiles of 2-16 fine vertices sharing their gathered rows, bias Adds instead of
+the constant channel, one Gather + MatMul pair per level.
 
 :func:`fuse` does the folding (numpy), :func:`reference_forward` evaluates the folded maths in float64
 (tests), :func:`fused_model` writes the graph, :func:`flops_per_frame` counts its FLOPs.
@@ -40,27 +45,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-DENSE_MAX = 50_000
-#: gathered floats per frame per Gather + MatMul pair (measured: 8,000 is ~2x faster than one pair per level at
-#: 8-16 frames per run on the 5k and 11k faces, docs/performance.md)
-DEFAULT_BLOCK = 8000
-#: frames per run the fused graph is fastest at (measured 4 / 8 / 16 / 30 on the 5k face: 56.7 / 44.3 / 35.0 /
-#: 38.6 CPU ms per 30-frame transition, loaded machine); written to the decoder's ``decode_chunk`` metadata
-DECODE_CHUNK = 16  # dense A_k up to 1.2 MB of float32 (the two coarsest levels of the 5k and 11k faces)
-SPARSE_MODES = ("gather", "dense", "auto")
+#: gathered floats per frame per Gather + MatMul pair (docs/performance.md, python -m benchmarks.decoder_graphs)
+BLOCK = 12000
+#: frames per run the fused graph is fastest at, written to the decoder's ``decode_chunk`` metadata
+#: (python -m benchmarks.decoder_graphs: per-frame time against the run size)
+DECODE_CHUNK = 16
 OPSET = 17
+_ROW_SUM_TOL = 1e-5  # up-sampling rows must sum to 1 for the constant channel to stay 1
 
 
 @dataclass
 class FusedLevel:
-    """One up-sampling folded into the next spiral conv: ``y = A (h W_s)_s + bias``."""
+    """One up-sampling folded into the next spiral conv: ``y = A (h W_s)_s`` (the bias is in ``weight``)."""
 
-    weight: np.ndarray  # (S, C_in, C_out) float64, Z_s = h @ weight[s]
-    bias: np.ndarray  # (C_out,) float64
-    rows: np.ndarray  # (V_fine, K) int64 into the S * V_coarse rows of Z (row s * V_coarse + c), padded
+    weight: np.ndarray  # (S, C_in + 1, C_out [+ 1]) float64, Z_s = h @ weight[s]; +1: the constant channel
+    rows: np.ndarray  # (V_fine, K) int64 into the S * V_coarse rows of Z (row s * V_coarse + c'), padded
+    # (c' = where coarse vertex c sits in the previous level's output; output rows: hidden levels sorted by
+    # their number of terms, the last level in mesh order)
     values: np.ndarray  # (V_fine, K) float64, 0 in the padding
     num_coarse: int
-    activation: bool  # ELU after (all but the last level)
+    activation: bool  # ELU after (all but the last level), which also carries the constant channel
 
     @property
     def num_fine(self) -> int:
@@ -70,20 +74,25 @@ class FusedLevel:
     def nnz(self) -> int:
         return int(np.count_nonzero(self.values))
 
-    def dense(self) -> np.ndarray:
-        """``A`` as a dense (V_fine, S * V_coarse) float64 matrix."""
-        a = np.zeros((self.num_fine, self.weight.shape[0] * self.num_coarse))
-        np.add.at(a, (np.repeat(np.arange(self.num_fine), self.rows.shape[1]), self.rows.reshape(-1)),
-                  self.values.reshape(-1))
-        return a
+    def blocks(self, block: int = BLOCK) -> list[tuple[int, int, int]]:
+        """``(lo, hi, K_b)``: output rows ``lo:hi`` gathered as one block of ``K_b`` terms per row (the block's
+        most; zero-weight padding), about ``block`` gathered floats per frame."""
+        terms = np.count_nonzero(self.values, axis=1)
+        cout = self.weight.shape[2]
+        out, lo = [], 0
+        while lo < self.num_fine:
+            hi = min(self.num_fine, lo + max(8, block // (max(1, int(terms[lo])) * cout)))
+            out.append((lo, hi, max(1, int(terms[lo:hi].max()))))
+            lo = hi
+        return out
 
 
 @dataclass
 class FusedDecoder:
     """The folded S2D-Dec: ``h_0 = ELU(x A_0 + b_0)`` on the coarsest level, then the fused levels."""
 
-    first_weight: np.ndarray  # (L*3, V_coarsest * C_1) float64, 1 / in_scale folded in
-    first_bias: np.ndarray  # (V_coarsest * C_1,)
+    first_weight: np.ndarray  # (L*3, V_coarsest * (C_1 + 1)) float64, 1 / in_scale folded in
+    first_bias: np.ndarray  # (V_coarsest * (C_1 + 1),): the conv bias, and 1 in the constant channel
     num_coarsest: int
     levels: list[FusedLevel] = field(default_factory=list)
     elu_alpha: float = 1.0
@@ -103,12 +112,26 @@ def _conv_weight(conv) -> np.ndarray:
     return w.reshape(conv.out_channels, conv.length, conv.in_channels).transpose(1, 2, 0)
 
 
+def _with_constant(weight: np.ndarray, bias: np.ndarray, carry: bool) -> np.ndarray:
+    """``weight`` (S, C_in, C_out) with the constant input channel (the bias, at spiral position 0) and, if
+    ``carry``, the constant output channel (1 from the constant input at position 0)."""
+    s, cin, cout = weight.shape
+    out = np.zeros((s, cin + 1, cout + carry))
+    out[:, :cin, :cout] = weight
+    out[0, cin, :cout] = bias
+    if carry:
+        out[0, cin, cout] = 1.0
+    return out
+
+
 def _fold_level(conv, up, num_coarse: int) -> tuple[np.ndarray, np.ndarray]:
     """Rows and values of ``A`` for ``conv(up(h))``, merged per (fine vertex, row), zeros dropped, padded."""
     v, s = conv.num_vertices, conv.length
     sp = conv.spiral_idx.cpu().numpy().reshape(v, s)
     ui = up.up_idx.cpu().numpy().reshape(-1, 3)[sp]  # (V, S, 3) coarse vertex
     uw = _np(up.up_w).reshape(-1, 3)[sp]  # (V, S, 3)
+    if np.abs(uw[:, 0].sum(1) - 1.0).max() > _ROW_SUM_TOL:
+        raise ValueError("fuse needs up-sampling rows that sum to 1 (the biases ride on a constant channel)")
     col = (np.arange(s)[None, :, None] * num_coarse + ui).reshape(v, -1)
     val = uw.reshape(v, -1)
     fine = np.repeat(np.arange(v), col.shape[1])
@@ -133,22 +156,32 @@ def fuse(s2d) -> FusedDecoder:
     if not isinstance(s2d.act, torch.nn.ELU):
         raise ValueError(f"fuse expects ELU activations, got {type(s2d.act).__name__}")
     conv0 = s2d.convs[0]
-    v4, c0 = s2d.sizes[-1], s2d.channels[0]
+    v4, c0, c1 = s2d.sizes[-1], s2d.channels[0], conv0.out_channels
     sp0 = conv0.spiral_idx.cpu().numpy().reshape(conv0.num_vertices, conv0.length)
     wfc = _np(s2d.fc.weight).reshape(v4, c0, -1) / float(s2d.in_scale)  # (V4, C0, L*3)
     bfc = _np(s2d.fc.bias).reshape(v4, c0)
     w0 = _conv_weight(conv0)  # (S, C0, C1)
-    a0 = np.einsum("vsik,sio->kvo", wfc[sp0], w0).reshape(wfc.shape[-1], -1)
-    b0 = (np.einsum("vsi,sio->vo", bfc[sp0], w0) + _np(conv0.linear.bias)).reshape(-1)
-    fused = FusedDecoder(a0, b0, v4, elu_alpha=float(s2d.act.alpha))
+    a0 = np.zeros((wfc.shape[-1], v4, c1 + 1))
+    a0[:, :, :c1] = np.einsum("vsik,sio->kvo", wfc[sp0], w0)
+    b0 = np.ones((v4, c1 + 1))
+    b0[:, :c1] = np.einsum("vsi,sio->vo", bfc[sp0], w0) + _np(conv0.linear.bias)
+    fused = FusedDecoder(a0.reshape(len(a0), -1), b0.reshape(-1), v4, elu_alpha=float(s2d.act.alpha))
     last = len(s2d.convs) - 1
+    coarse_pos = np.arange(v4)  # where each coarse vertex sits in the previous level's output rows
     for k in range(1, last + 1):
         conv, up = s2d.convs[k], s2d.ups[k - 1]
         nc = s2d.convs[k - 1].num_vertices
         rows, vals = _fold_level(conv, up, nc)
+        rows = (rows // nc) * nc + coarse_pos[rows % nc]  # into the previous level's (sorted) rows
+        # hidden levels: rows sorted by their number of terms (tight blocks; folded into the next level's
+        # rows); the last level stays in mesh order (measured faster than sorting it and un-permuting)
+        terms = np.count_nonzero(vals, axis=1)
+        order = np.argsort(terms, kind="stable") if k < last else np.arange(len(vals))
+        coarse_pos = np.empty_like(order)
+        coarse_pos[order] = np.arange(len(order))
         scale = float(s2d.out_scale) if k == last else 1.0
-        fused.levels.append(FusedLevel(_conv_weight(conv) * scale, _np(conv.linear.bias) * scale, rows, vals,
-                                       nc, activation=k < last))
+        weight = _with_constant(_conv_weight(conv) * scale, _np(conv.linear.bias) * scale, carry=k < last)
+        fused.levels.append(FusedLevel(weight, rows[order], vals[order], nc, activation=k < last))
     return fused
 
 
@@ -163,41 +196,31 @@ def reference_forward(f: FusedDecoder, landmark_displacement: np.ndarray) -> np.
     h = _elu(x.reshape(b, -1) @ f.first_weight + f.first_bias, f.elu_alpha).reshape(b, f.num_coarsest, -1)
     for lv in f.levels:
         z = np.einsum("bci,sio->bsco", h, lv.weight).reshape(b, -1, lv.weight.shape[2])  # rows s * Vc + c
-        y = np.einsum("vk,bvko->bvo", lv.values, z[:, lv.rows]) + lv.bias
+        y = np.einsum("vk,bvko->bvo", lv.values, z[:, lv.rows])
         h = _elu(y, f.elu_alpha) if lv.activation else y
     return h
 
 
-def _mode(lv: FusedLevel, sparse: str) -> str:
-    if sparse not in SPARSE_MODES:
-        raise ValueError(f"unknown sparse mode {sparse!r}; use one of {', '.join(SPARSE_MODES)}")
-    if sparse != "auto":
-        return sparse
-    return "dense" if lv.num_fine * lv.weight.shape[0] * lv.num_coarse <= DENSE_MAX else "gather"
-
-
-def flops_per_frame(f: FusedDecoder, sparse: str = "auto") -> dict[str, int]:
-    """FLOPs of one frame through the fused graph: matmul (2 x MACs, the sparse products at their stored
-    entries: padded K for gather, all for dense) and element-wise (bias, ELU)."""
+def flops_per_frame(f: FusedDecoder, block: int = BLOCK) -> dict[str, int]:
+    """FLOPs of one frame through the fused graph as :func:`fused_model` writes it: ``matmul`` (2 x MACs;
+    the sparse products at their stored, block-padded entries) and ``elementwise`` (ELU; the integer index
+    arithmetic of the output Gather is not counted)."""
     mm = 2 * f.first_weight.size
-    ew = f.first_bias.size * 2
+    ew = f.first_bias.size
     for lv in f.levels:
         s, cin, cout = lv.weight.shape
         mm += 2 * lv.num_coarse * s * cin * cout
-        stored = lv.rows.size if _mode(lv, sparse) == "gather" else lv.num_fine * s * lv.num_coarse
-        mm += 2 * stored * cout
-        ew += lv.num_fine * cout * (2 if lv.activation else 1)
+        mm += 2 * sum((hi - lo) * k for lo, hi, k in lv.blocks(block)) * cout
+        ew += lv.num_fine * cout if lv.activation else 0
     return {"matmul": int(mm), "elementwise": int(ew), "total": int(mm + ew)}
 
 
-def fused_model(f: FusedDecoder, *, sparse: str = "auto", block: int | None = DEFAULT_BLOCK,
-                input_name: str = "landmark_displacement", output_name: str = "displacement",
-                num_landmarks: int | None = None):
-    """The fused graph as an ``onnx.ModelProto`` (float32, int64 indices, dynamic batch ``batch``).
+def fused_model(f: FusedDecoder, *, block: int = BLOCK, input_name: str = "landmark_displacement",
+                output_name: str = "displacement", num_landmarks: int | None = None):
+    """The fused graph as an ``onnx.ModelProto`` (float32, int32 row indices, dynamic batch ``batch``).
 
-    ``block``: gathered floats per frame per Gather + MatMul pair in ``gather`` levels (``block / (K * C_out)``
-    fine vertices; None: one pair per level); smaller blocks keep the gathered rows in the caches between the
-    two kernels, at the price of more kernels."""
+    ``block``: gathered floats per frame per Gather + MatMul pair (smaller blocks keep the gathered rows in
+    the caches between the two kernels, at the price of more kernels)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -222,24 +245,26 @@ def fused_model(f: FusedDecoder, *, sparse: str = "auto", block: int | None = DE
     x = node("Transpose", [x], "h0_vbc", perm=[1, 0, 2])
     for i, lv in enumerate(f.levels, start=1):
         s, cin, cout = lv.weight.shape
-        mode = _mode(lv, sparse)
         x = node("Reshape", [x, const(f"flat{i}", np.array([-1, cin]), np.int64)], f"h{i - 1}_rows")
         z = node("MatMul", [x, const(f"W{i}", lv.weight)], f"z{i}")  # (S, Vc*B, Cout)
         z = node("Reshape", [z, const(f"zshape{i}", np.array([s * lv.num_coarse, -1]), np.int64)], f"z{i}_rows")
-        if mode == "gather":  # per block of fine vertices: Gather (Vb, K, B*Cout) + MatMul (Vb, 1, K) -> (Vb, 1, B*Cout)
-            parts = []
-            step = max(8, block // (lv.rows.shape[1] * cout)) if block else lv.num_fine
-            for j, lo in enumerate(range(0, lv.num_fine, step)):
-                hi = min(lv.num_fine, lo + step)
-                g = node("Gather", [z, const(f"rows{i}_{j}", lv.rows[lo:hi], np.int64)], f"g{i}_{j}", axis=0)
-                parts.append(node("MatMul", [const(f"vals{i}_{j}", lv.values[lo:hi, None, :]), g], f"a{i}_{j}"))
-            y = parts[0] if len(parts) == 1 else node("Concat", parts, f"a{i}", axis=0)
-        else:
-            y = node("MatMul", [const(f"A{i}", lv.dense()), z], f"a{i}")  # (Vf, B*Cout)
-        y = node("Reshape", [y, const(f"yshape{i}", np.array([lv.num_fine, -1, cout]), np.int64)], f"a{i}_vbc")
-        y = node("Add", [y, const(f"bias{i}", lv.bias)], f"y{i}")
-        x = node("Elu", [y], f"h{i}", alpha=f.elu_alpha) if lv.activation else y
-    node("Transpose", [x], output_name, perm=[1, 0, 2])
+        parts = []  # per block: Gather (Vb, Kb, B*Cout) + MatMul (Vb, 1, Kb) -> (Vb, 1, B*Cout) [+ ELU, in cache]
+        for j, (lo, hi, kb) in enumerate(lv.blocks(block)):
+            g = node("Gather", [z, const(f"rows{i}_{j}", lv.rows[lo:hi, :kb], np.int32)], f"g{i}_{j}", axis=0)
+            p = node("MatMul", [const(f"vals{i}_{j}", lv.values[lo:hi, None, :kb]), g], f"a{i}_{j}")
+            parts.append(node("Elu", [p], f"h{i}_{j}", alpha=f.elu_alpha) if lv.activation else p)
+        x = parts[0] if len(parts) == 1 else node("Concat", parts, f"h{i}", axis=0)  # (V, 1, B*Cout)
+    # (V, B, 3) -> (B, V, 3) as one Gather of 3-float rows (row v * B + b): faster than a Transpose here
+    v = f.num_vertices
+    batch = node("Slice", [node("Shape", [input_name], "in_shape"), const("s0", np.array([0]), np.int64),
+                           const("s1", np.array([1]), np.int64)], "batch")
+    frames = node("Range", [const("r0", np.array(0), np.int64), node("Squeeze", [batch], "batch_scalar"),
+                            const("r1", np.array(1), np.int64)], "frames")
+    frames = node("Unsqueeze", [frames, const("u1", np.array([1]), np.int64)], "frames_col")  # (B, 1)
+    index = node("Add", [node("Mul", [const("vertex", np.arange(v)[None, :], np.int64), batch], "vertex_rows"),
+                         frames], "out_rows")  # (B, V): v * B + b
+    x = node("Reshape", [x, const("row3", np.array([-1, 3]), np.int64)], "y_rows")
+    node("Gather", [x, index], output_name, axis=0)
     graph = helper.make_graph(
         nodes, "s2d_fused",
         [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, ["batch", lm, 3])],

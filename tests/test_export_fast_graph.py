@@ -34,14 +34,10 @@ def decoder(toy):
     return toy[0]
 
 
-OPTIONS = [{}, {"fuse_up": True}, {"fuse_up": "last"}]
-
-
-@pytest.mark.parametrize("opts", OPTIONS, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default")
-def test_same_function_in_torch(decoder, opts):
+def test_same_function_in_torch(decoder):
     x = torch.randn(4, 68, 3) * 3
     with torch.no_grad():
-        ref, fast = decoder(x), FastS2D(decoder, **opts)(x)
+        ref, fast = decoder(x), FastS2D(decoder)(x)
     assert fast.shape == ref.shape
     assert float((fast - ref).abs().max()) <= 1e-4 * max(1.0, float(ref.abs().max()))
 
@@ -82,7 +78,7 @@ def test_linear_first_where_channels_shrink(decoder):
         assert (mode != "gather-first") == (cout < cin)
 
 
-def test_checkpoint_export_ships_the_fast_graph(toy, tmp_path):
+def test_checkpoint_export_default_and_plain_graphs_match_torch(toy, tmp_path):
     dec, h, v, f = toy
     lm = np.linspace(0, len(v) - 1, 68).astype(np.int64)
     ckpt = save_checkpoint(tmp_path / "best.pt", {

@@ -1,6 +1,7 @@
 """The fused decoder graph (export.fused_graph): the same function as S2D-Dec (<= 1e-4 mm against the reference
-graph) with the first Linear and every up-sampling folded into the spiral convolutions, on a small decoder
-over the procedural face (5,094 vertices, untrained, so it builds and runs in seconds)."""
+graph) with the first Linear, every up-sampling and every bias folded into the spiral convolutions, on the
+shipped architecture over the procedural face (5,094 vertices, untrained, so it builds and runs in seconds);
+and that it is what the export writes."""
 
 from __future__ import annotations
 
@@ -10,12 +11,13 @@ import onnxruntime as ort
 import pytest
 import torch
 from facemotion_runtime.mesh_io import faces_hash
+from onnx import numpy_helper
 
 from benchmarks.flops import decoder_flops_per_frame
-from export.export_decoder import PARITY_MM, check_parity, export_decoder, export_decoder_checkpoint
+from export.export_decoder import PARITY_MM, check_parity, export_decoder, export_decoder_checkpoint, main
 from export.fused_graph import (
+    BLOCK,
     DECODE_CHUNK,
-    DEFAULT_BLOCK,
     flops_per_frame,
     fuse,
     fused_model,
@@ -83,30 +85,64 @@ def test_folded_levels_are_the_up_sampled_spirals(decoder):
         assert lv.rows.min() >= 0 and lv.rows.max() < s * lv.num_coarse
 
 
-@pytest.mark.parametrize(("sparse", "block"), [("gather", None), ("gather", 2000), ("dense", None), ("auto", DEFAULT_BLOCK)])
-def test_fused_graph_matches_the_reference_graph(decoder, face, tmp_path, sparse, block):
-    ref_path = export_decoder(decoder, tmp_path / "ref.onnx", num_vertices=5094,
-                              topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
-    model = fused_model(fuse(decoder), sparse=sparse, block=block)
-    if block:  # several Gather + MatMul pairs per level, joined by a Concat
-        assert sum(n.op_type == "Gather" for n in model.graph.node) > len(fuse(decoder).levels)
+@pytest.fixture(scope="module")
+def reference_onnx(decoder, face, tmp_path_factory):
+    """The reference graph: the S2DDecoder module exported as is."""
+    return export_decoder(decoder, tmp_path_factory.mktemp("ref") / "ref.onnx", num_vertices=5094,
+                          topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
+
+
+@pytest.mark.parametrize("block", [BLOCK, 2000, 10**9])
+def test_fused_graph_matches_the_reference_graph(decoder, reference_onnx, block):
+    model = fused_model(fuse(decoder), block=block)
+    gathers = sum(n.op_type == "Gather" for n in model.graph.node)
+    assert gathers > len(fuse(decoder).levels) + 1 if block < 10**9 else gathers == len(fuse(decoder).levels) + 1
     assert not {n.op_type for n in model.graph.node} & FORBIDDEN_OPS
-    for batch in (1, 4, 7):  # dynamic batch
+    worst = 0.0
+    for batch in (1, 4, 7, 16):  # dynamic batch
         x = _x(batch, seed=batch).numpy()
-        ref = _run(onnx.load(str(ref_path)), x)
-        assert np.abs(_run(model, x) - ref).max() <= PARITY_MM
+        ref = _run(onnx.load(str(reference_onnx)), x)
+        assert ref.shape == (batch, 5094, 3) and np.abs(ref).max() > 1.0
+        worst = max(worst, float(np.abs(_run(model, x) - ref).max()))
+    assert worst <= PARITY_MM
 
 
-def test_fused_graph_has_a_third_of_the_flops_and_few_kernels(decoder, face, tmp_path):
-    ref_path = export_decoder(decoder, tmp_path / "ref.onnx", num_vertices=5094,
-                              topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
+def test_biases_ride_on_a_constant_channel(decoder):
+    """No bias Add in the graph (the one Add builds the output's row indices), and every hidden level's last
+    channel, as onnxruntime computes it, is 1."""
+    f = fuse(decoder)
+    model = fused_model(f)
+    adds = [n for n in model.graph.node if n.op_type == "Add"]
+    assert [n.output[0] for n in adds] == ["out_rows"]
+    hidden = [f"h{i}" for i, lv in enumerate(f.levels, start=1) if lv.activation]
+    model.graph.output.extend(onnx.ValueInfoProto(name=h) for h in hidden)
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    outs = sess.run(hidden, {"landmark_displacement": _x(5).numpy()})
+    for h, lv in zip(outs, f.levels):
+        c = lv.weight.shape[2]
+        rows = h.reshape(lv.num_fine, 5, c)
+        np.testing.assert_allclose(rows[..., -1], 1.0, atol=1e-5)
+        assert np.abs(rows[..., :-1]).max() > 0.1  # the real channels are not constant
+
+
+def test_fuse_refuses_up_sampling_rows_that_do_not_sum_to_one(hierarchy):
+    torch.manual_seed(1)
+    dec = S2DDecoder(hierarchy, channels=CHANNELS).eval()
+    dec.ups[-1].up_w = dec.ups[-1].up_w * 0.9  # a new buffer: the shared hierarchy stays as it is
+    with pytest.raises(ValueError, match="sum to 1"):
+        fuse(dec)
+
+
+def test_fused_graph_has_a_third_of_the_flops_and_few_kernels(decoder, reference_onnx, tmp_path):
     fused_path = tmp_path / "fused.onnx"
     f = fuse(decoder)
-    onnx.save_model(fused_model(f, sparse="gather", block=None), str(fused_path))
-    counted, ref = decoder_flops_per_frame(fused_path), decoder_flops_per_frame(ref_path)
-    assert counted["matmul"] == flops_per_frame(f, "gather")["matmul"]
+    onnx.save_model(fused_model(f, block=10**9), str(fused_path))
+    counted, ref = decoder_flops_per_frame(fused_path), decoder_flops_per_frame(reference_onnx)
+    assert counted["matmul"] == flops_per_frame(f, block=10**9)["matmul"]
     assert counted["total"] < 0.45 * ref["total"]
-    assert len(onnx.load(str(fused_path)).graph.node) < 0.4 * len(onnx.load(str(ref_path)).graph.node)
+    assert len(onnx.load(str(fused_path)).graph.node) < 0.4 * len(onnx.load(str(reference_onnx)).graph.node)
+    blocked = flops_per_frame(f)["matmul"]  # the shipped blocks pad less than one block per level
+    assert blocked <= counted["matmul"]
 
 
 def test_export_checkpoint_as_fused_graph(decoder, hierarchy, face, tmp_path):
@@ -115,10 +151,21 @@ def test_export_checkpoint_as_fused_graph(decoder, hierarchy, face, tmp_path):
         "config": decoder.config(), "hierarchy": hierarchy_to_tensors(hierarchy), "state_dict": decoder.state_dict(),
         "faces": torch.from_numpy(f), "neutral": torch.from_numpy(v), "landmarks": torch.from_numpy(lm),
         "num_vertices": len(v), "topology_hash": faces_hash(f, len(v))})
-    out = export_decoder_checkpoint(ckpt, tmp_path / "decoder.onnx", graph="fused")
-    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    out = export_decoder_checkpoint(ckpt, tmp_path / "decoder.onnx")  # the default graph
+    written = onnx.load(str(out))
+    meta = {p.key: p.value for p in written.metadata_props}
     assert meta["kind"] == '"decoder"' and meta["num_vertices"] == "5094"
+    assert written.producer_name == "facemotion.export.fused_graph"
+    expected = fused_model(fuse(decoder), num_landmarks=68)  # node for node, weight for weight
+    assert [(n.op_type, list(n.input)) for n in written.graph.node] == \
+        [(n.op_type, list(n.input)) for n in expected.graph.node]
+    got = {t.name: numpy_helper.to_array(t) for t in written.graph.initializer}
+    for t in expected.graph.initializer:
+        np.testing.assert_array_equal(got[t.name], numpy_helper.to_array(t))
     assert check_parity(decoder, out, 68) <= PARITY_MM
+    cli = tmp_path / "cli.onnx"
+    main([str(ckpt), str(cli)])  # python -m export.export_decoder CHECKPOINT OUT
+    assert onnx.load(str(cli)).producer_name == "facemotion.export.fused_graph"
     with pytest.raises(ValueError, match="unknown decoder graph"):
         export_decoder_checkpoint(ckpt, tmp_path / "x.onnx", graph="sparse")
 
