@@ -5,7 +5,7 @@ Contract: input ``landmark_displacement`` float32 (B, 68, 3) mm -> output ``disp
 
 A checkpoint is exported as :mod:`export.fused_graph` (the same function as the trained ``S2DDecoder`` with
 the first Linear, the up-samplings and the biases folded into the spiral convolutions: about a third of the
-FLOPs; its speed is measured by ``python -m benchmarks.decoder_graphs`` and in docs/performance.md) and
+FLOPs; its speed is measured by ``python -m benchmarks.decoder_graphs``, docs/results/decoder_graphs.json) and
 checked against the torch decoder (max |torch - onnxruntime| <= :data:`PARITY_MM`); ``--graph fast`` writes
 :class:`export.fast_graph.FastS2D` (the graph shipped before, kept as the benchmarks' baseline),
 ``--graph plain`` the module as is (the reference graph).

@@ -1,6 +1,6 @@
 """The graph of S2D-Dec shipped before the fused graph (:mod:`export.fused_graph`, what the export writes
 now): the *same* function as :class:`training.s2d.decoder.S2DDecoder`, reordered for onnxruntime on a CPU.
-Kept as the benchmarks' baseline (``python -m benchmarks.decoder_graphs``, docs/performance.md) and
+Kept as the benchmarks' baseline (``python -m benchmarks.decoder_graphs``, docs/results/decoder_graphs.json) and
 ``python -m export.export_decoder --graph fast``.
 
 :class:`FastS2D` wraps a trained ``S2DDecoder`` (sharing its weights, adding only index/weight buffers) and

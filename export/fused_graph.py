@@ -30,7 +30,7 @@ block is in the caches); a ``Concat`` joins the blocks. The fine vertices of the
 by their number of terms (stable, so vertices of one count stay in mesh order; the order is folded into the
 next level's row indices), which makes the blocks' padding small; the last level stays in mesh order (sorting
 it too needs an un-permuting copy of the output, which cost more than the padding it saves). Alternatives
-measured and dropped (``python -m benchmarks.decoder_graphs`` and docs/performance.md): ``Mul`` +
+measured and dropped (side by side with this graph, on the 5k and 11k faces): ``Mul`` +
 ``ReduceSum`` over either axis, one weighted ``Gather`` per term, ``FusedMatMul`` (transA), a dense ``A_k``
 for the coarse levels, dense tiles of 2-16 fine vertices sharing their gathered rows, bias Adds instead of
 the constant channel, one Gather + MatMul pair per level.
@@ -45,10 +45,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: gathered floats per frame per Gather + MatMul pair (docs/performance.md, python -m benchmarks.decoder_graphs)
+#: gathered floats per frame per Gather + MatMul pair (measured: 3,000-48,000 on the 5k and 11k faces; 6,000-24,000
+#: within noise, one pair per level 2x slower)
 BLOCK = 12000
 #: frames per run the fused graph is fastest at, written to the decoder's ``decode_chunk`` metadata
-#: (python -m benchmarks.decoder_graphs: per-frame time against the run size)
+#: (``python -m benchmarks.decoder_graphs`` times 8 / 16 / 30; docs/results/decoder_graphs.json)
 DECODE_CHUNK = 16
 OPSET = 17
 _ROW_SUM_TOL = 1e-5  # up-sampling rows must sum to 1 for the constant channel to stay 1
