@@ -205,7 +205,7 @@ class FaceMotion:
             v = displace(neutral.vertices, d)
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
-                           blendshapes=weights)
+                           blendshapes=weights, uv=getattr(fitted, "uv", None))
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
         """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
@@ -223,9 +223,10 @@ class FaceMotion:
         """What the writers know before the first chunk (the face's ARKit shapes where the bundle has them)."""
         rig = self.bundle.arkit_rig()
         base, faces, out_lm = output_topology(neutral)  # the user's mesh, for a fitted face
-        shapes = None if rig is None or getattr(neutral, "fitted", None) is not None else rig.deltas
+        fitted = getattr(neutral, "fitted", None)  # a fitted face: its UVs, the shapes carried to its vertices
+        shapes = None if rig is None else rig.deltas if fitted is None else fitted.map_shapes(rig.deltas)
         return SequenceInfo(faces, self.landmark_indices if out_lm is None else out_lm, len(base), fps, "mm",
-                            total, base, shapes)
+                            total, base, shapes, getattr(fitted, "uv", None))
 
     def _outputs(self, path, format, also, overwrite) -> list[tuple]:
         """The output targets, each checked (:func:`.writers.check_target`) before any work."""

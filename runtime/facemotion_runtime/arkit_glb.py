@@ -36,7 +36,8 @@ class ArkitGlbWriter(ClosingWriter):
 
     def __init__(self, path: str | os.PathLike, faces: np.ndarray, *, base: np.ndarray, deltas: np.ndarray,
                  fps: float = 30.0, units: str = "mm", normals: str | None = "base", quantize: bool = False,
-                 landmark_indices: np.ndarray | None = None, name: str = "face") -> None:
+                 landmark_indices: np.ndarray | None = None, name: str = "face",
+                 uv: np.ndarray | None = None) -> None:
         if units not in UNIT_TO_METRES:
             raise InputError(f"unknown units '{units}'; use one of {sorted(UNIT_TO_METRES)}")
         if normals not in NORMAL_MODES or normals == "animated":
@@ -57,6 +58,7 @@ class ArkitGlbWriter(ClosingWriter):
         self.base, self.deltas = b * scale, (d * scale).astype(np.float32)
         self.normals = None if normals is None else vertex_normals(self.base, self.faces)
         self.landmark_indices = None if landmark_indices is None else np.asarray(landmark_indices).tolist()
+        self.uv = uv  # per-vertex texture coordinates (N, 2), written as TEXCOORD_0
         self._chunks: list[np.ndarray] = []
         self.labels: list[str] = []
         self._closed = False
@@ -90,7 +92,7 @@ class ArkitGlbWriter(ClosingWriter):
         self._chunks = []
         return write_morph_glb(
             self.path, base=self.base, faces=self.faces, targets=self.deltas, weights=weights, fps=self.fps,
-            target_names=list(ARKIT_NAMES), normals=self.normals, quantize=self.quantize, name=self.name,
+            target_names=list(ARKIT_NAMES), normals=self.normals, quantize=self.quantize, name=self.name, uv=self.uv,
             asset_extras={"units": "metres", "source_units": self.units,
                           "note": f"coordinates converted from {self.units} to metres"},
             scene_extras={"fps": self.fps, "num_frames": len(weights), "labels": self.labels,

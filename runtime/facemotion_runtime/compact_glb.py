@@ -120,7 +120,8 @@ class CompactGlbWriter(ClosingWriter):
     def __init__(self, path: str | os.PathLike, faces: np.ndarray, *, base: np.ndarray | None = None,
                  fps: float = 30.0, units: str = "mm", normals: str | None = "base",
                  tolerance_mm: float = 0.05, max_rank: int = DEFAULT_MAX_RANK, quantize: bool = False,
-                 layout: str = "basis", landmark_indices: np.ndarray | None = None, name: str = "face") -> None:
+                 layout: str = "basis", landmark_indices: np.ndarray | None = None, name: str = "face",
+                 uv: np.ndarray | None = None) -> None:
         if layout not in LAYOUTS:
             raise InputError(f"unknown .glb layout '{layout}'; use one of {LAYOUTS}")
         if units not in UNIT_TO_METRES:
@@ -137,6 +138,7 @@ class CompactGlbWriter(ClosingWriter):
         self.normals, self.quantize, self.max_rank = normals, bool(quantize), int(max_rank)
         self.tolerance = tolerance_mm * 1e-3 / UNIT_TO_METRES[units]  # in the frames' units
         self.landmark_indices = None if landmark_indices is None else np.asarray(landmark_indices)
+        self.uv = uv  # per-vertex texture coordinates (N, 2), written as TEXCOORD_0
         self.base = None
         if base is not None:
             self.base = self._check(np.asarray(base)[None])[0].astype(np.float64)
@@ -147,7 +149,7 @@ class CompactGlbWriter(ClosingWriter):
         self._dense = None
         if layout == "per_frame":
             self._dense = GlbWriter(path, faces, base=base, fps=fps, units=units, normals=normals,
-                                    landmark_indices=landmark_indices, name=name)
+                                    landmark_indices=landmark_indices, name=name, uv=uv)
             return
         self._spool = AtomicSpool(self.path)
         self._svd: IncrementalBasis | None = None
@@ -278,7 +280,7 @@ class CompactGlbWriter(ClosingWriter):
             self.path, base=rep["base"], faces=self.faces, targets=rep["targets"], weights=rep["weights"],
             fps=self.fps, target_names=[f"basis_{j:03d}" for j in range(rank)], normals=normals,
             quantize=self.quantize, quantized=rep["quantized"], default_weights=rep["rest"], name=self.name,
-            mesh_extras=extras,
+            mesh_extras=extras, uv=self.uv,
             asset_extras={"units": "metres", "source_units": self.units,
                           "note": f"coordinates converted from {self.units} to metres"},
             scene_extras={"fps": self.fps, "num_frames": len(self.labels), "labels": self.labels,

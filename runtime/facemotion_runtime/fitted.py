@@ -114,6 +114,18 @@ class FittedFace:
         out += self.translation.astype(f.dtype, copy=False)
         return out[0] if single else out
 
+    def map_shapes(self, deltas: np.ndarray) -> np.ndarray:
+        """Template shape deltas (K, N, 3) (e.g. the bundle's 52 ARKit shapes) -> the user's (K, M, 3).
+
+        Deltas are vectors: the same barycentric blend as :meth:`map`, rotated into the user's frame,
+        without the offsets and the translation.
+        """
+        d = np.asarray(deltas)
+        out = np.zeros((len(d), self.num_vertices, 3), dtype=np.result_type(d.dtype, np.float32))
+        for k in range(3):  # three gathers over all shapes at once
+            out += d[:, self.corners[:, k]] * self.weights[:, k, None].astype(out.dtype)
+        return out if np.array_equal(self.rotation, np.eye(3)) else out @ self.rotation.T.astype(out.dtype)
+
     # ------------------------------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike) -> Path:
         """Write a ``.fit.npz`` atomically."""

@@ -3,7 +3,8 @@
 Layout of a written file
 ------------------------
 * One scene, one node, one mesh, one triangle primitive: ``POSITION`` (the *base*: frame 0, or a
-  given neutral), ``indices`` (uint16, or uint32 past 65,535 vertices), optional ``NORMAL``.
+  given neutral), ``indices`` (uint16, or uint32 past 65,535 vertices), optional ``NORMAL`` and
+  ``TEXCOORD_0`` (the mesh's UVs, :func:`texcoords`).
 * The animation is a set of **morph targets, one per keyframe** (every frame by default): target ``j``
   holds ``POSITION`` deltas ``frame_j - base`` (float32, with the ``min``/``max`` the spec requires) and,
   with ``normals="animated"``, ``NORMAL`` deltas. Target names are in ``mesh.extras.targetNames``.
@@ -83,6 +84,14 @@ def _pad4(n: int) -> int:
     return (-n) % 4
 
 
+def texcoords(uv: np.ndarray) -> np.ndarray:
+    """Per-vertex texture coordinates (N, 2) (OBJ convention, v up) as glTF's ``TEXCOORD_0`` (v down), float32."""
+    t = np.asarray(uv, dtype=np.float64)
+    if t.ndim != 2 or t.shape[1] != 2 or not np.all(np.isfinite(t)):
+        raise InputError(f"uv must be (N, 2) finite texture coordinates, got {t.shape}")
+    return np.stack([t[:, 0], 1.0 - t[:, 1]], axis=1).astype("<f4")
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """glTF's unit normals, float32: :func:`facemotion_runtime.normals.vertex_normals`, ``(0, 0, 1)`` where undefined."""
     return normals.vertex_normals(vertices, faces, undefined=(0.0, 0.0, 1.0)).astype(np.float32)
@@ -102,7 +111,7 @@ class GlbWriter(ClosingWriter):
     def __init__(self, path: str | os.PathLike, faces: np.ndarray, *, base: np.ndarray | None = None,
                  fps: float = 30.0, units: str = "mm", normals: str | None = "base", keyframe_step: int = 1,
                  landmark_indices: np.ndarray | None = None, name: str = "face", frames: int | None = None,
-                 num_vertices: int | None = None) -> None:
+                 num_vertices: int | None = None, uv: np.ndarray | None = None) -> None:
         if units not in UNIT_TO_METRES:
             raise InputError(f"unknown units '{units}'; use one of {sorted(UNIT_TO_METRES)}")
         if normals not in NORMAL_MODES:
@@ -115,6 +124,7 @@ class GlbWriter(ClosingWriter):
         if self.faces.ndim != 2 or self.faces.shape[1] != 3 or len(self.faces) == 0:
             raise InputError(f"faces must be (F, 3) triangles, got {self.faces.shape}")
         self.landmark_indices = None if landmark_indices is None else np.asarray(landmark_indices).tolist()
+        self.uv = None if uv is None else texcoords(uv)
         self.base: np.ndarray | None = None
         if base is not None:
             self.base = self._metres(np.asarray(base)[None])[0]
@@ -260,6 +270,8 @@ class GlbWriter(ClosingWriter):
                                       min=self.base.min(0).tolist(), max=self.base.max(0).tolist())}
         if self.normals is not None:
             attrs["NORMAL"] = accessor(put(self._normals().astype("<f4"), _ARRAY_BUFFER), _FLOAT, n, "VEC3")
+        if self.uv is not None:
+            attrs["TEXCOORD_0"] = accessor(put(self.uv, _ARRAY_BUFFER), _FLOAT, n, "VEC2")
         itype, idt = (_U16, "<u2") if n <= 65535 else (_U32, "<u4")
         indices = accessor(put(self.faces.astype(idt).ravel(), _ELEMENT_ARRAY_BUFFER), itype,
                            self.faces.size, "SCALAR")

@@ -147,8 +147,10 @@ def _checked(name: str, vertices: np.ndarray, faces: np.ndarray) -> Mesh:
     return Mesh(vertices, faces)
 
 
-def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> Path:
-    """Write an OBJ or PLY (binary) atomically, keeping vertex order."""
+def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
+               uv: np.ndarray | None = None) -> Path:
+    """Write an OBJ or PLY (binary) atomically, keeping vertex order; ``uv`` (N, 2): per-vertex texture
+    coordinates (OBJ ``vt``, PLY ``s``/``t``)."""
     import trimesh
 
     path = Path(path)
@@ -156,8 +158,12 @@ def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray)
     if suffix not in MESH_SUFFIXES:
         raise MeshError(f"cannot write {path}: the format must be .obj or .ply")
     check_vertices(vertices, str(path))
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
+    visual = None if uv is None else trimesh.visual.TextureVisuals(uv=np.asarray(uv, dtype=np.float64))
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False,
+                           visual=visual)
     data = mesh.export(file_type=suffix[1:], **({"include_normals": False} if suffix == ".obj" else {}))
+    if uv is not None and suffix == ".obj":  # no material file is written: drop trimesh's references to one
+        data = "".join(line for line in data.splitlines(keepends=True) if not line.startswith(("mtllib", "usemtl")))
     with atomic_path(path) as tmp:
         tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
     return path

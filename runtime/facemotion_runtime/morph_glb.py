@@ -37,6 +37,7 @@ from .glb_io import (
     read_glb_chunks,
     write_glb_file,
 )
+from .gltf import texcoords
 
 QUANTIZATION_EXT = "KHR_mesh_quantization"
 _I16 = 32767.0
@@ -113,12 +114,13 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
                     quantize: bool = False, name: str = "face", asset_extras: dict | None = None,
                     scene_extras: dict | None = None, mesh_extras: dict | None = None,
                     animation_name: str = "expression", quantized: QuantizedMorph | None = None,
-                    default_weights: np.ndarray | None = None) -> Path:
+                    default_weights: np.ndarray | None = None, uv: np.ndarray | None = None) -> Path:
     """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``.
 
     ``quantize=True`` writes :func:`quantize_morph` of the inputs, or ``quantized`` when given (the
     caller's own quantization of exactly these inputs, e.g. one whose error it has measured).
-    ``default_weights`` (K,) are the mesh's rest weights (``mesh.weights``; default 0).
+    ``default_weights`` (K,) are the mesh's rest weights (``mesh.weights``; default 0); ``uv`` (N, 2)
+    per-vertex texture coordinates (OBJ convention), written as ``TEXCOORD_0``.
     """
     base = np.asarray(base, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float32)
@@ -164,6 +166,10 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
     attrs = {"POSITION": pos}
     if normals is not None:
         attrs["NORMAL"] = out.accessor(np.asarray(normals, dtype=np.float32), FLOAT, "VEC3", target=ARRAY_BUFFER)
+    if uv is not None:
+        if len(uv) != n:
+            raise InputError(f"uv must have one row per vertex ({n}), got {np.shape(uv)}")
+        attrs["TEXCOORD_0"] = out.accessor(texcoords(uv), FLOAT, "VEC2", target=ARRAY_BUFFER)
     itype = UNSIGNED_SHORT if n <= 65535 else UNSIGNED_INT
     indices = out.accessor(faces.ravel(), itype, "SCALAR", target=ELEMENT_ARRAY_BUFFER)
     t = len(weights)

@@ -4,7 +4,7 @@
 ``faces`` (F, 3) int32, the landmark vertex indices (68,), one expression label per frame, and ``fps``.
 Landmark tracks are ``vertices[:, landmark_indices]``. It saves through the output layer
 (:mod:`facemotion_runtime.writers`) as one ``.npz``, a folder of per-frame OBJ/PLY meshes
-(``frame_00000.obj`` ...), a binary glTF ``.glb`` or a preview (``.gif``/``.png``); every write is
+(``frame_00000.obj`` ...; with ``uv``, texture coordinates go into every format that holds them), a binary glTF ``.glb`` or a preview (``.gif``/``.png``); every write is
 atomic (temporary file or folder, then rename).
 """
 
@@ -35,6 +35,8 @@ class Sequence:
     #: ARKit blendshape weights (T, 52) float32 in [0, 1], columns in :data:`~.arkit_names.ARKIT_NAMES`
     #: order (None when the models have no ARKit rig)
     blendshapes: np.ndarray | None = None
+    #: texture coordinates (N, 2) of the mesh, when it had them (a fitted face keeps its file's UVs)
+    uv: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(check_vertices(self.vertices, "sequence"), dtype=np.float32)
@@ -57,6 +59,10 @@ class Sequence:
                 raise InputError(f"blendshapes must be ({self.num_frames}, 52) weights in [0, 1], got shape "
                                  f"{w.shape}" + ("" if w.shape != (self.num_frames, 52) else " with values outside"))
             self.blendshapes = w
+        if self.uv is not None:
+            self.uv = np.asarray(self.uv, dtype=np.float32)
+            if self.uv.shape != (self.num_vertices, 2) or not np.all(np.isfinite(self.uv)):
+                raise InputError(f"uv must be ({self.num_vertices}, 2) finite texture coordinates, got {self.uv.shape}")
 
     @property
     def blendshape_names(self) -> tuple[str, ...]:
@@ -100,7 +106,7 @@ class Sequence:
         try:
             with np.load(path, allow_pickle=False) as z:
                 return cls(z["vertices"], z["faces"], z["landmark_indices"], [str(s) for s in z["labels"]],
-                           float(z["fps"]), str(z["units"]))
+                           float(z["fps"]), str(z["units"]), uv=z["uv"] if "uv" in z else None)
         except FileNotFoundError:
             raise FaceMotionError(f"sequence file {path} does not exist") from None
         except (OSError, KeyError, ValueError) as exc:
@@ -122,7 +128,8 @@ def collect(chunks: Iterable[Sequence], total: int) -> Sequence:
         t += c.num_frames
     if first is None or t != total:
         raise InputError(f"internal error: {t} frames produced, {total} expected")
-    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights)
+    return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights,
+                    uv=first.uv)
 
 
 def concat(chunks: list[Sequence]) -> Sequence:
@@ -131,4 +138,4 @@ def concat(chunks: list[Sequence]) -> Sequence:
     weights = ([c.blendshapes for c in chunks] if all(c.blendshapes is not None for c in chunks) else None)
     return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
                     [lab for c in chunks for lab in c.labels], first.fps, first.units,
-                    blendshapes=None if weights is None else np.concatenate(weights))
+                    blendshapes=None if weights is None else np.concatenate(weights), uv=first.uv)

@@ -69,7 +69,7 @@ class CompactGlbChunkWriter(_Wrapped):
 
         return CompactGlbWriter(self.path, info.faces, base=info.base, fps=info.fps, units=info.units,
                                 tolerance_mm=COMPACT_TOLERANCE_MM, quantize=True,
-                                landmark_indices=info.landmark_indices)
+                                landmark_indices=info.landmark_indices, uv=info.uv)
 
     def _add(self, chunk) -> None:
         self._inner.add(chunk.vertices, chunk.labels)
@@ -85,7 +85,8 @@ class ArkitGlbChunkWriter(_Wrapped):
             raise OutputError(f"{self.path}: an ARKit .glb needs the face's ARKit shapes, which these models "
                               "do not have; write format glb (dense) instead")
         return ArkitGlbWriter(self.path, info.faces, base=info.base, deltas=info.arkit_shapes, fps=info.fps,
-                              units=info.units, quantize=True, landmark_indices=info.landmark_indices)
+                              units=info.units, quantize=True, landmark_indices=info.landmark_indices,
+                              uv=info.uv)
 
     def _add(self, chunk) -> None:
         self._inner.add(_weights(chunk, self.path), chunk.labels)

@@ -44,13 +44,16 @@ class SequenceInfo:
     #: the face's ARKit shapes (52, N, 3) in ``units``, in :data:`~facemotion_runtime.arkit_names.ARKIT_NAMES`
     #: order, where the models have them (the ``arkit-glb`` format needs them)
     arkit_shapes: np.ndarray | None = None
+    #: texture coordinates (N, 2) of the mesh (e.g. a fitted face's own UVs); written by every format
+    #: that holds them (obj, ply, the .glb layouts, npz)
+    uv: np.ndarray | None = None
 
     @classmethod
     def of(cls, sequence, *, base: np.ndarray | None = None) -> SequenceInfo:
         """The info of a whole :class:`~facemotion_runtime.sequence.Sequence` (or of its first chunk,
         with ``frames`` replaced by the caller)."""
         return cls(sequence.faces, sequence.landmark_indices, sequence.num_vertices, sequence.fps,
-                   sequence.units, sequence.num_frames, base)
+                   sequence.units, sequence.num_frames, base, uv=getattr(sequence, "uv", None))
 
 
 class ChunkWriter:

@@ -1,4 +1,5 @@
-"""The ``obj`` and ``ply`` formats: a folder of per-frame meshes, ``frame_00000.obj`` ...
+"""The ``obj`` and ``ply`` formats: a folder of per-frame meshes, ``frame_00000.obj`` ... (with the
+mesh's texture coordinates, ``info.uv``, where it has them).
 
 The frames go into a hidden temporary folder beside the target; at commit a marker file
 (:data:`MARKER`, JSON: writer, format, frames, fps, units) is added and the folder takes the target's
@@ -68,7 +69,7 @@ class FrameFolderWriter(ChunkWriter):
     def _add(self, chunk) -> None:
         t = self.frames_written
         for v in chunk.vertices:
-            write_mesh(self._dir.tmp / f"frame_{t:05d}{self.suffix}", v, chunk.faces)
+            write_mesh(self._dir.tmp / f"frame_{t:05d}{self.suffix}", v, chunk.faces, self.info.uv)
             t += 1
 
     def _commit(self) -> None:

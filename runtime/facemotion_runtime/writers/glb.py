@@ -19,7 +19,7 @@ class GlbChunkWriter(ChunkWriter):
         super().__init__(path, info, overwrite=overwrite)
         self._glb = GlbWriter(path, info.faces, base=info.base, fps=info.fps, units=info.units,
                               landmark_indices=info.landmark_indices, frames=info.frames,
-                              num_vertices=info.num_vertices)
+                              num_vertices=info.num_vertices, uv=info.uv)
 
     def _add(self, chunk) -> None:
         for i in range(0, chunk.num_frames, _SLICE):

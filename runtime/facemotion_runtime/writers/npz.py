@@ -1,7 +1,8 @@
 """The ``npz`` format: one ``.npz`` in the layout :meth:`Sequence.load` reads, streamed chunk by chunk.
 
 Members: ``vertices`` (T, N, 3) float32, ``faces`` (F, 3) int32, ``landmark_indices`` (k,) int64,
-``labels`` (T,) str, ``fps`` float64, ``units`` str, ``format_version`` int64 (:data:`FORMAT_VERSION`).
+``labels`` (T,) str, ``fps`` float64, ``units`` str, ``format_version`` int64 (:data:`FORMAT_VERSION`),
+and ``uv`` (N, 2) float32 where the mesh has texture coordinates (a fitted face whose file had them).
 ``vertices.npy`` is written into the (deflated, zip64) archive as it comes, behind a header written up
 front from ``info.frames``; the other members follow at commit. Memory: one chunk.
 """
@@ -62,10 +63,13 @@ class NpzWriter(ChunkWriter):
     def _commit(self) -> None:
         self._vertices.close()
         info = self.info
-        for name, value in (("faces", np.asarray(info.faces, dtype=np.int32)),
-                            ("landmark_indices", np.asarray(info.landmark_indices, dtype=np.int64)),
-                            ("labels", np.asarray(self._labels, dtype=str)), ("fps", np.float64(info.fps)),
-                            ("units", np.asarray(info.units)), ("format_version", np.int64(FORMAT_VERSION))):
+        members = [("faces", np.asarray(info.faces, dtype=np.int32)),
+                   ("landmark_indices", np.asarray(info.landmark_indices, dtype=np.int64)),
+                   ("labels", np.asarray(self._labels, dtype=str)), ("fps", np.float64(info.fps)),
+                   ("units", np.asarray(info.units)), ("format_version", np.int64(FORMAT_VERSION))]
+        if info.uv is not None:
+            members.append(("uv", np.asarray(info.uv, dtype=np.float32)))
+        for name, value in members:
             _save_member(self._zip, name, value)
         self._zip.close()
         self._file.commit()
