@@ -4,9 +4,9 @@ Accuracy: an ICT-FaceKit identity (neutral + identity modes x N(0, 1)) re-meshed
 (:mod:`benchmarks.fit_data`), moved to another pose, fitted (:func:`facemotion_runtime.fit.fit_face`) and
 animated through the fit (animate the fitted template, map to the user's vertices), against the same
 sequence animated on the identity in its own topology and carried to the re-meshed vertices by the known
-correspondence (closest point on the identity): the error is the fit and the transfer alone. The
-"animate the template" function is the bundle's own pipeline when the bundled face is ICT's, else the
-ICT rig (``rig_animation``). Speed: a 50,000-vertex fit on 1 thread, and generate() on a fitted face vs
+correspondence (closest point on the identity): the error is the fit and the transfer alone. Both
+animations are the bundle's own pipeline, ``FaceMotion.generate``: on the identity in the ICT topology
+(the ground truth) and on the fitted face (``mesh=fitted``). Speed: a 50,000-vertex fit on 1 thread, and generate() on a fitted face vs
 on the template, side by side. Writes ``docs/results/fit.json``, ``docs/fit.md``, ``docs/img/fit_*.png``
 (``--quick``: fewer meshes, to ``--out`` or a temporary folder, never to docs/).
 """
@@ -47,8 +47,13 @@ def _blend(frames: np.ndarray, faces: np.ndarray, hits) -> np.ndarray:
     return np.einsum("mj,tmjk->tmk", hits.barycentric, frames[:, faces[hits.triangles]])
 
 
-def measure(name, uv, uf, head, ict, template, tlm, animate, gt_frames, landmarks="points", seed=0) -> dict:
-    """Fit one re-meshed head and compare its animation with the ground truth (see the module docstring)."""
+def measure(name, uv, uf, head, ict, template, tlm, animate, gt_frames, landmarks="points", seed=0,
+            animate_fitted=None) -> dict:
+    """Fit one re-meshed head and compare its animation with the ground truth (see the module docstring).
+
+    ``animate_fitted(fitted) -> (T, M, 3)``: the animation through the fit (default: ``animate`` the
+    fitted template, then :meth:`FittedFace.map`); the benchmark passes ``FaceMotion.generate(mesh=fitted)``.
+    """
     rot, shift = _pose()
     gt = uv[None] + _blend(gt_frames - head[None], ict.faces, Surface(head, ict.faces).nearest(uv))
     gt_user = gt @ rot.T + shift
@@ -63,13 +68,16 @@ def measure(name, uv, uf, head, ict, template, tlm, animate, gt_frames, landmark
         warnings.simplefilter("always")
         fitted = fit_face(template, tlm, Mesh(user, uf), lms)
     fit_s = time.perf_counter() - t0
-    ours = fitted.map(animate(fitted.template))
+    ours = fitted.map(animate(fitted.template)) if animate_fitted is None else animate_fitted(fitted)
     err = np.linalg.norm(ours - gt_user, axis=-1)
     print(f"  {name:24s} {len(uv):6d} v  mean {err.mean():.3f}  p95 {np.percentile(err, 95):.3f}  "
           f"max {err.max():.2f} mm  fit {fit_s:.1f} s", file=sys.stderr)
     return {"mean_mm": float(err.mean()), "p95_mm": float(np.percentile(err, 95)), "max_mm": float(err.max()),
+            "over_1mm": int((err.mean(0) > 1.0).sum()),
             "vertices": len(uv), "triangles": len(uf), "landmarks": landmarks, "fit_s": round(fit_s, 2),
-            "warnings": [str(w.message) for w in caught], "_per_vertex": err.mean(0), "_mesh": (uv, uf)}
+            "warnings": [str(w.message) for w in caught], "_per_vertex": err.mean(0), "_mesh": (uv, uf)} \
+        | ({"unsure": bool(fitted.report["unsure"]), "landmark_shift_mm": fitted.report["landmark_shift_mm"]}
+           if landmarks == "auto" else {})
 
 
 @contextlib.contextmanager
@@ -138,28 +146,33 @@ def speed(ict, head, template, tlm, fm, large: bool) -> dict:
 def run(quick: bool = False, nricp: bool = False, out: Path | None = None) -> dict:
     ict = ICT()
     fm = FaceMotion.load(threads=1)
-    bundle_is_ict = len(fm.face.vertices) == len(ict.neutral) and np.array_equal(fm.face.faces, ict.faces)
-    if bundle_is_ict:
-        template, tlm, animate, source = fm.face, fm.landmark_indices, fit_data.bundle_animation(fm), "bundle"
-    else:
-        template, tlm = Mesh(ict.neutral, ict.faces), ict.landmarks
-        animate, source = fit_data.rig_animation(ict), "ict-rig"
+    if len(fm.face.vertices) != len(ict.neutral) or not np.array_equal(fm.face.faces, ict.faces):
+        raise SystemExit("the fit benchmark needs the ICT-FaceKit default bundle in models/ (the ground truth is "
+                         "the bundle's own animation on an ICT identity)")
+    template, tlm, source = fm.face, fm.landmark_indices, "bundle"
+    animate = fit_data.bundle_animation(fm)  # FaceMotion.generate on a mesh in the ICT topology
+
+    def through_fit(fitted):  # FaceMotion.generate on the fitted face: the user's topology
+        return fm.generate(list(SEQUENCE), mesh=fitted, seed=0, frames=fit_data.FRAMES).vertices
+
     head = fit_data.identity(ict, seed=1)
     gt_frames = animate(head)
     meshes = fit_data.remeshings(head, ict.faces, ict.landmarks, large=not quick)
     if quick:
         meshes = {k: meshes[k] for k in ("decimated_80", "holes_cropped")}
     print(f"fit benchmark: animation {source}, {len(gt_frames)} frames", file=sys.stderr)
-    rows = {name: measure(name, v, f, head, ict, template, tlm, animate, gt_frames) for name, (v, f) in meshes.items()}
+
+    def row(name, v, f, **kw):
+        return measure(name, v, f, head, ict, template, tlm, animate, gt_frames, animate_fitted=through_fit, **kw)
+
+    rows = {name: row(name, v, f) for name, (v, f) in meshes.items()}
     base = "decimated_80" if quick else "decimated_50"
-    rows[f"{base}+noisy_landmarks"] = measure(f"{base}+noisy_landmarks", *meshes[base], head, ict, template, tlm,
-                                              animate, gt_frames, landmarks="noisy")
-    rows[f"{base}+auto_alignment"] = measure(f"{base}+auto_alignment", *meshes[base], head, ict, template, tlm,
-                                             animate, gt_frames, landmarks="auto")
+    rows[f"{base}+noisy_landmarks"] = row(f"{base}+noisy_landmarks", *meshes[base], landmarks="noisy")
+    for name, (v, f) in meshes.items():  # no landmarks: the automatic alignment on every re-meshing
+        rows[f"{name}+auto_alignment"] = row(f"{name}+auto_alignment", v, f, landmarks="auto")
     if nricp:
         with _nricp():
-            rows[f"{base}+nricp_amberg"] = measure(f"{base}+nricp_amberg", *meshes[base], head, ict, template, tlm,
-                                                   animate, gt_frames)
+            rows[f"{base}+nricp_amberg"] = row(f"{base}+nricp_amberg", *meshes[base])
     result = {"animation": source, "sequence": list(SEQUENCE), "frames": len(gt_frames), "identity_seed": 1,
               "pose": {"axis": POSE_AXIS.tolist(), "degrees": POSE_DEG, "shift_mm": POSE_SHIFT.tolist()},
               "goals": GOALS, "remeshings": {k: {q: w for q, w in r.items() if not q.startswith("_")}

@@ -1,12 +1,12 @@
 """Ground-truth meshes for the fitting benchmark: ICT-FaceKit identities, re-meshed, with known correspondence.
 
-* :class:`ICT`: the neutral (mm), its triangles, the 68 landmarks, identity modes and rig expressions
+* :class:`ICT`: the neutral (mm), its triangles, the 68 landmarks and the identity modes
   read from ``../shared/data/ict-face`` (never copied into the repo);
 * :func:`identity`: neutral + identity modes weighted by N(0, 1) coefficients (one seed, one head);
 * :func:`remeshings`: the head re-meshed to other topologies (decimated, subdivided, re-triangulated,
   with holes and a cropped back of the head), each vertex on (or, when decimated, near) the head;
-* :func:`rig_animation`: the ``neutral -> mouth_open -> high_smile`` sequence as ICT rig expressions
-  (jawOpen; mouthSmile + cheekSquint), a stand-in "animate the template" until the bundle is ICT.
+* :func:`bundle_animation`: the ``neutral -> mouth_open -> high_smile`` sequence through the bundle's
+  own pipeline (``FaceMotion.generate``), on a neutral in the ICT topology.
 """
 
 from __future__ import annotations
@@ -22,12 +22,11 @@ REPO = Path(__file__).resolve().parents[1]
 ICT_DIR = REPO.parent / "shared" / "data" / "ict-face"
 CM = 10.0  # ICT-FaceKit is in cm
 SEQUENCE = ("neutral", "mouth_open", "high_smile")
-RIG_POSES = {"neutral": {}, "mouth_open": {"jawOpen": 1.0},
-             "high_smile": {"mouthSmile_L": 1.0, "mouthSmile_R": 1.0, "cheekSquint_L": 0.5, "cheekSquint_R": 0.5}}
+FRAMES = 10  # per transition: 19 frames
 
 
 class ICT:
-    """The ICT-FaceKit neutral, landmarks, identity modes and expressions, in mm."""
+    """The ICT-FaceKit neutral, landmarks and identity modes, in mm."""
 
     def __init__(self, directory: Path = ICT_DIR):
         self.dir = Path(directory)
@@ -43,9 +42,6 @@ class ICT:
         files = sorted((self.dir / "identities").glob("identity*.obj"))
         return np.stack([self.delta(p) for p in files])
 
-    def expression(self, name: str) -> np.ndarray:
-        return self.delta(self.dir / "expressions" / f"{name}.obj")
-
 
 def identity(ict: ICT, seed: int) -> np.ndarray:
     """A head (N, 3) mm: the neutral plus the identity modes weighted by N(0, 1) coefficients."""
@@ -53,24 +49,9 @@ def identity(ict: ICT, seed: int) -> np.ndarray:
     return ict.neutral + np.einsum("k,knj->nj", c, ict.identity_modes)
 
 
-def rig_animation(ict: ICT, frames: int = 10):
-    """``animate(neutral (N, 3)) -> (T, N, 3)``: the rig sequence added to any neutral in the ICT topology."""
-    deltas = {name: sum((w * ict.expression(b) for b, w in pose.items()), np.zeros_like(ict.neutral))
-              for name, pose in RIG_POSES.items()}
-    t = np.linspace(0.0, 1.0, frames)[:, None, None]
-    parts = [deltas[SEQUENCE[0]][None]]
-    for a, b in zip(SEQUENCE[:-1], SEQUENCE[1:]):
-        parts.append(((1 - t) * deltas[a] + t * deltas[b])[1:])
-    seq = np.concatenate(parts)
-
-    def animate(neutral: np.ndarray) -> np.ndarray:
-        return np.asarray(neutral)[None] + seq
-
-    return animate
-
-
-def bundle_animation(fm, frames: int = 10, seed: int = 0):
-    """``animate(neutral)`` through the bundle's own pipeline (when its face is in the ICT topology)."""
+def bundle_animation(fm, frames: int = FRAMES, seed: int = 0):
+    """``animate(neutral (N, 3)) -> (T, N, 3)``: ``FaceMotion.generate`` of :data:`SEQUENCE` on a neutral in
+    the bundle's (ICT) topology."""
     from facemotion_runtime.mesh_io import Mesh
 
     def animate(neutral: np.ndarray) -> np.ndarray:

@@ -66,25 +66,28 @@ def _markdown(r: dict) -> str:
         f"through the fit over `{' -> '.join(r['sequence'])}` ({r['frames']} frames), against the same",
         "sequence made on the identity in its own topology and carried to the re-meshed vertices by the known",
         "correspondence (closest point on the identity). So the error is the fit and the transfer alone.",
-        f"Animation of the template: **{r['animation']}**"
-        + (" (the bundled face is not ICT's yet: ICT rig expressions jawOpen / mouthSmile+cheekSquint stand in "
-           "for the decoder; rerun once the ICT bundle lands)." if r["animation"] == "ict-rig" else "."),
+        "Both animations are the bundle's own pipeline (models/, the ICT-FaceKit default bundle): "
+        "`FaceMotion.generate` on the identity in its own (ICT) topology is the truth, and "
+        "`FaceMotion.generate(mesh=fitted)` on the fitted face is what is measured.",
         f"Goal: mean <= {g['mean_mm']} mm, p95 <= {g['p95_mm']} mm. Landmarks are the 68 points of the",
         "identity, except where the row says `noisy_landmarks` (N(0, 1 mm) per coordinate) or `auto_alignment`",
         "(no landmarks).",
         "",
-        "| re-meshing | vertices | mean (mm) | p95 (mm) | max (mm) | fit (s) | goal met |",
-        "|---|---:|---:|---:|---:|---:|:---:|",
+        "| re-meshing | vertices | mean (mm) | p95 (mm) | max (mm) | vertices > 1 mm | fit (s) | goal met |",
+        "|---|---:|---:|---:|---:|---:|---:|:---:|",
     ]
     for name, x in r["remeshings"].items():
         met = x["mean_mm"] <= g["mean_mm"] and x["p95_mm"] <= g["p95_mm"]
-        lines.append(f"| {name} | {x['vertices']:,} | {x['mean_mm']:.3f} | {x['p95_mm']:.3f} | {x['max_mm']:.2f} | "
-                     f"{x['fit_s']:.1f} | {'yes' if met else 'no'} |")
-    lines += ["", "How to read it: `max` is a handful of vertices on the lip line, where the upper and lower lips "
-              "touch in the neutral and a vertex can land on the other lip (which then moves with the jaw); "
+        unsure = " (said unsure)" if x.get("unsure") else ""
+        lines.append(f"| {name}{unsure} | {x['vertices']:,} | {x['mean_mm']:.3f} | {x['p95_mm']:.3f} | "
+                     f"{x['max_mm']:.2f} | {x['over_1mm']:,} | {x['fit_s']:.1f} | {'yes' if met else 'no'} |")
+    lines += ["", "How to read it: `max` is the worst vertex over the sequence and `vertices > 1 mm` counts the "
+              "vertices whose mean error is above 1 mm (the picture shows where they are); "
               "`+nricp_amberg` is the same fit with trimesh's `registration.nricp_amberg` (default schedule) in "
               "place of ours (same similarity, same correspondence step), the comparison behind the choice; "
-              "`+auto_alignment` is the fit without landmarks" + _auto_note(r) + ".",
+              "`+auto_alignment` is the fit without landmarks (a similarity ICP from 48 start rotations, refined "
+              "point-to-plane on the face proper, then two registrations, the second from the 68 landmarks the "
+              "first found; `landmark_shift_mm` in the JSON is how far the first moved them)" + _auto_note(r) + ".",
               "", "![per-vertex error, mean over the sequence](img/fit_errors.png)", "",
               "Per-vertex error (mean over the sequence), front and side; the colour scale ends at "
               f"{VMAX_MM} mm.", ""]

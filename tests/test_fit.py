@@ -15,7 +15,7 @@ import pytest
 import trimesh
 from facemotion_runtime.api import FaceMotion
 from facemotion_runtime.cli import main
-from facemotion_runtime.errors import FaceMotionError, FitError, InputError, TopologyError
+from facemotion_runtime.errors import FaceMotionError, FitError, InputError, MeshError, TopologyError
 from facemotion_runtime.fit import FitWarning
 from facemotion_runtime.fit_align import check_landmarks, read_landmarks, umeyama
 from facemotion_runtime.fit_surface import Surface
@@ -74,6 +74,8 @@ def test_landmark_files_indices_and_points(tmp_path):
 @pytest.mark.parametrize("values, words", [
     (np.arange(67), "need 68"), (np.arange(68) + 250, "outside the mesh's 300"),
     (np.r_[np.arange(67), 0], "repeat"), (np.full((68, 3), np.nan), "NaN"), (np.arange(68) + 0.5, "whole"),
+    (np.zeros((68, 2)), r"got shape \(68, 2\)"), (-np.arange(1, 69), "outside the mesh's 300"),
+    (np.array(["a"] * 68), "must be numbers"),
 ])
 def test_bad_landmarks_are_refused(values, words):
     with pytest.raises(InputError, match=words):
@@ -204,7 +206,45 @@ def test_non_manifold_is_refused_and_disconnected_is_said(fm, fitted):
         fm.fit(doubled, fm.landmark_indices)
     box = trimesh.creation.box((5, 5, 5))
     v = np.concatenate([f.vertices, np.asarray(box.vertices) + [0.0, 0.0, 150.0]])
-    faces = np.concatenate([f.faces, np.asarray(box.faces) + len(f.vertices)])
-    with pytest.warns(FitWarning, match="2 disconnected pieces: registered on the largest"):
+    faces = np.concatenate([f.faces, np.asarray(box.faces) + len(f.vertices), f.faces[:3]])  # 3 triangles twice
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         ff = fm.fit(Mesh(v, faces), fm.landmark_indices)
-    assert ff.num_vertices == len(v)
+    said = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
+    assert any("2 disconnected pieces: registered on the largest" in m for m in said), said
+    assert any("non-manifold edges kept" in m for m in said), said
+    assert ff.num_vertices == len(v) and ff.report["notes"] == said
+
+
+def test_bad_landmark_files_are_refused(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        read_landmarks(tmp_path / "none.json", 300)
+    (tmp_path / "d.json").write_text(json.dumps({"marks": list(range(68))}))
+    with pytest.raises(InputError, match="needs a 'landmarks'"):
+        read_landmarks(tmp_path / "d.json", 300)
+    (tmp_path / "t.txt").write_text("1 2 x\n")
+    with pytest.raises(InputError, match="could not be read as landmarks"):
+        read_landmarks(tmp_path / "t.txt", 300)
+
+
+def test_unusable_meshes_are_refused_before_any_work(fm):
+    f = fm.face
+    with pytest.raises(FitError, match="only 4 vertices"):
+        fm.fit(Mesh(np.eye(4, 3), np.array([[0, 1, 2], [0, 2, 3]])))
+    bad = f.vertices.copy()
+    bad[5] = np.nan
+    with pytest.raises(MeshError, match="NaN"):
+        fm.fit(Mesh(bad, f.faces))
+    with pytest.raises(FitError, match="triangles into its"):
+        fm.fit(Mesh(f.vertices, f.faces + len(f.vertices)))
+
+
+def test_cli_refuses_a_mesh_that_is_not_a_face_in_one_line(tmp_path, capsys):
+    ball = trimesh.creation.icosphere(4, radius=100.0)
+    write_mesh(tmp_path / "ball.obj", np.asarray(ball.vertices), np.asarray(ball.faces))
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--mesh", str(tmp_path / "ball.obj"), "--out", str(tmp_path / "ball.fit.npz")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "does not look like a face" in err and "--landmarks" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "ball.fit.npz").exists()

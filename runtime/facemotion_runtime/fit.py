@@ -7,6 +7,9 @@
 2. the similarity template -> mesh (:mod:`~.fit_align`): Umeyama on 68 landmarks (indices or points),
    or the automatic alignment, which warns when it is unsure;
 3. non-rigid registration of the template onto the mesh (:mod:`~.fit_register`), landmarks pulled to theirs;
+   without landmarks it runs twice: the 68 landmarks the first registration found are then taken as
+   given (a new similarity, then a registration that pulls them), which settles the mouth and the jaw
+   where a similarity of two different heads leaves them a few mm apart;
 4. the correspondence (:mod:`~.fit_surface`): each user vertex -> the closest point of the fitted template
    (a triangle, barycentric weights and the small offset left), stored in a :class:`~.fitted.FittedFace`.
 
@@ -28,7 +31,7 @@ from .fit_align import Similarity, auto_align, check_landmarks, read_landmarks, 
 from .fit_register import SCHEDULE, register, vertex_normals
 from .fit_surface import Surface
 from .fitted import FittedFace
-from .mesh_io import Mesh, read_mesh
+from .mesh_io import Mesh, check_vertices, read_mesh
 
 MIN_VERTICES = 100
 MAX_NONMANIFOLD = 0.05  # fraction of edges shared by more than two triangles above which a mesh is refused
@@ -67,8 +70,10 @@ def load_user_mesh(mesh: str | os.PathLike | Mesh, units_scale: float = 1.0) -> 
     """Read and check a mesh to fit (see the module docstring); ``units_scale`` is mm per unit."""
     m = mesh if isinstance(mesh, Mesh) else read_mesh(mesh)
     uv = None if isinstance(mesh, Mesh) else _read_uv(mesh, len(m.vertices))
-    v, f = np.asarray(m.vertices, np.float64) * units_scale, np.asarray(m.faces, np.int64)
     name = "the mesh" if isinstance(mesh, Mesh) else str(mesh)
+    v, f = check_vertices(m.vertices, name).astype(np.float64) * units_scale, np.asarray(m.faces, np.int64)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
+        raise FitError(f"{name} needs (F, 3) triangles into its {len(v)} vertices, got faces of shape {f.shape}")
     if len(v) < MIN_VERTICES:
         raise FitError(f"{name} has only {len(v)} vertices; fitting needs a face mesh of at least {MIN_VERTICES}")
     notes: list[str] = []
@@ -150,24 +155,18 @@ def fit_face(template: Mesh, landmark_indices: np.ndarray, mesh: str | os.PathLi
                 f"the next orientation's is {auto.runner_up / max(auto.residual, 1e-12):.2f}x as large); check "
                 "the result, or give 68 landmarks: --landmarks FILE (68 vertex indices or x y z points, "
                 "Multi-PIE order)", FitWarning, stacklevel=3)
-    # work in the template's frame (the models animate in it): the user's mesh rotated and moved onto
-    # the template, keeping its own size; outputs are rotated back by the FittedFace
-    rot, shift = sim.rotation, sim.translation
-    user_c = (user.vertices - shift) @ rot
-    x0 = sim.scale * tv
-    size = float(np.linalg.norm(x0.max(0) - x0.min(0)))
-    d, _ = cKDTree(x0).query(user_c[used])
-    inliers = float((d < MATCH_FRACTION * size).mean())
-    report["aligned_inliers"] = inliers
-    if inliers < FACE_INLIERS:
-        raise FitError(f"this does not look like a face: only {100 * inliers:.0f} % of the mesh lies near the "
-                       "aligned template" + ("" if user_lm is not None else
-                                             "; if it is a face, give 68 landmarks (--landmarks FILE)"))
-    target = Surface(user_c, user.fit_faces)
-    bar = _bar(progress, sum(s[-1] for s in schedule))
-    reg = register(x0, template.faces, target, tlm if user_lm is not None else None,
-                   None if user_lm is None else (user_lm - shift) @ rot, schedule=schedule,
-                   progress=None if bar is None else (lambda i, n: bar.update(1)))
+    bar = _bar(progress, sum(s[-1] for s in schedule) * (1 if user_lm is not None else 2))
+    step = None if bar is None else (lambda i, n: bar.update(1))
+    rot, shift, user_c, x0 = _aligned(sim, user, tv, used, user_lm is not None, report)
+    reg = register(x0, template.faces, Surface(user_c, user.fit_faces), tlm if user_lm is not None else None,
+                   None if user_lm is None else (user_lm - shift) @ rot, schedule=schedule, progress=step)
+    if user_lm is None:  # automatic: the registration's landmarks, taken as given, align and register again
+        report["landmark_shift_mm"] = float(np.median(np.linalg.norm(reg.vertices[tlm] - x0[tlm], axis=1)))
+        user_lm = reg.vertices[tlm] @ rot.T + shift
+        sim = umeyama(tv[tlm], user_lm)
+        rot, shift, user_c, x0 = _aligned(sim, user, tv, used, False, report)
+        reg = register(x0, template.faces, Surface(user_c, user.fit_faces), tlm, (user_lm - shift) @ rot,
+                       schedule=schedule, progress=step)
     if bar is not None:
         bar.close()
     hits = Surface(reg.vertices, template.faces).nearest(user_c, vertex_normals(user_c, user.faces))
@@ -181,6 +180,29 @@ def fit_face(template: Mesh, landmark_indices: np.ndarray, mesh: str | os.PathLi
                                        "p95": float(np.percentile(hits.distances, 95))})
     return FittedFace(user.vertices, user.faces, reg.vertices, template.topology_hash, corners,
                       hits.barycentric, offsets, user_landmarks, user.uv, report, rotation=rot, translation=shift)
+
+
+def _aligned(sim: Similarity, user: UserMesh, tv: np.ndarray, used: np.ndarray, given: bool, report: dict):
+    """(rotation, translation, the user's mesh in the template's frame, the scaled template), refused when
+    the mesh is not near the aligned template.
+
+    Work happens in the template's frame (the models animate in it): the user's mesh rotated and moved
+    onto the template, keeping its own size; outputs are rotated back by the FittedFace.
+    """
+    from scipy.spatial import cKDTree
+
+    rot, shift = sim.rotation, sim.translation
+    user_c = (user.vertices - shift) @ rot
+    x0 = sim.scale * tv
+    size = float(np.linalg.norm(x0.max(0) - x0.min(0)))
+    d, _ = cKDTree(x0).query(user_c[used])
+    inliers = float((d < MATCH_FRACTION * size).mean())
+    report["aligned_inliers"] = inliers
+    if inliers < FACE_INLIERS:
+        raise FitError(f"this does not look like a face: only {100 * inliers:.0f} % of the mesh lies near the "
+                       "aligned template" + ("" if given else "; if it is a face, give 68 landmarks "
+                                             "(--landmarks FILE: 68 vertex indices or x y z points)"))
+    return rot, shift, user_c, x0
 
 
 def _bar(progress: bool, total: int):

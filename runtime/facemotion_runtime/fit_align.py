@@ -4,8 +4,8 @@
 * :func:`read_landmarks`: 68 vertex indices (Multi-PIE order) or 68 points, from .json/.npy/.txt;
 * :func:`auto_align`: no landmarks: a similarity ICP from 48 start rotations (the cube group, alone and
   after a principal-axes alignment; user points onto the template, trimmed, so a cropped or holed mesh
-  still aligns), the best refined on the face proper; it is *unsure* when its fit is loose or a clearly
-  different rotation fits about as well, and the caller says so.
+  still aligns), the best refined on the face proper by a point-to-plane ICP; it is *unsure* when its
+  fit is loose or a clearly different rotation fits about as well, and the caller says so.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ SAMPLE_POINTS = 3000  # user surface points used by the automatic alignment
 FACE_RADIUS = 1.3
 TEMPLATE_SAMPLES = 20000  # template surface points they are matched to (with the template's vertices)
 ICP_ITERATIONS = 20
+PLANE_ITERATIONS = 30  # point-to-plane steps of the final refinement on the face proper
 COARSE_POINTS, COARSE_ITERATIONS = 800, 12  # every start runs this cheaper ICP first
 REFINED = 4  # the best coarse starts run the full ICP
 TRIM = 0.8  # fraction of closest pairs kept by each ICP step
@@ -133,17 +134,21 @@ class AutoAlignment:
     inliers: float  # fraction of user points within 2 % of the template size
 
 
-def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
-    """``count`` points spread uniformly by area over a triangle mesh (so sampling does not follow meshing)."""
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0,
+                    normals: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """``count`` points spread uniformly by area over a triangle mesh (so sampling does not follow meshing);
+    with ``normals``, also their triangles' unit normals."""
     rng = np.random.default_rng(seed)
     tri = vertices[faces]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(cross, axis=1)
     pick = rng.choice(len(faces), count, p=area / area.sum())
     r = rng.random((count, 2))
     flip = r.sum(1) > 1
     r[flip] = 1 - r[flip]
     t = tri[pick]
-    return t[:, 0] + r[:, :1] * (t[:, 1] - t[:, 0]) + r[:, 1:] * (t[:, 2] - t[:, 0])
+    points = t[:, 0] + r[:, :1] * (t[:, 1] - t[:, 0]) + r[:, 1:] * (t[:, 2] - t[:, 0])
+    return (points, cross[pick] / np.maximum(area[pick], 1e-300)[:, None]) if normals else points
 
 
 def face_region(template: np.ndarray, faces: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
@@ -163,18 +168,55 @@ def _icp(pts, points, tree, s, rot, t, iterations, allowed=None):
     return s, rot, t
 
 
+def _rotation_vector(w: np.ndarray) -> np.ndarray:
+    """The rotation matrix of the rotation vector ``w`` (Rodrigues)."""
+    th = float(np.linalg.norm(w))
+    if th == 0:
+        return np.eye(3)
+    k = w / th
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
+
+
+def _icp_plane(pts, points, normals, tree, s, rot, t, iterations, allowed):
+    """Trimmed point-to-plane similarity ICP of ``pts`` onto the surface ``points`` / ``normals`` (only
+    the ``allowed`` targets): each step solves the linearised rotation, scale and translation (7 unknowns)
+    that move every point along its target's normal onto the tangent plane. It slides along the surface
+    where point-to-point ICP crawls, so it settles the face's features (nose, brows, chin) in a few steps."""
+    for _ in range(iterations):
+        y = s * pts @ rot.T + t
+        d, idx = tree.query(y)
+        ok = allowed[idx]
+        if not ok.any():
+            break
+        keep = ok & (d <= np.quantile(d[ok], TRIM))
+        p, q, n = y[keep], points[idx[keep]], normals[idx[keep]]
+        centre = p.mean(0)
+        pc = p - centre
+        a = np.concatenate([np.cross(pc, n), (pc * n).sum(1, keepdims=True), n], axis=1)
+        x = np.linalg.lstsq(a, ((q - p) * n).sum(1), rcond=None)[0]
+        step, grow = _rotation_vector(x[:3]), 1.0 + x[3]
+        s, rot, t = grow * s, step @ rot, grow * step @ (t - centre) + centre + x[4:]
+    return s, rot, t
+
+
 def auto_align(template: np.ndarray, template_faces: np.ndarray, user: np.ndarray, user_faces: np.ndarray,
                landmarks: np.ndarray | None = None, seed: int = 0) -> AutoAlignment:
     """Find the similarity template -> user without landmarks (see the module docstring).
 
     Surface samples of both (so sampling does not follow meshing); each start rotation runs a trimmed
-    ICP onto the whole template; with the template's ``landmarks``, the best starts are then refined on
-    the face proper (:func:`face_region`), since heads differ most at the neck and the back.
+    ICP onto the whole template; with the template's ``landmarks``, the best is then refined on the face
+    proper (:func:`face_region`; point-to-plane, :func:`_icp_plane`), since heads differ most at the neck
+    and the back.
     """
     from scipy.spatial import cKDTree
 
+    from .fit_register import vertex_normals
+
     pts = surface_samples(user, user_faces, SAMPLE_POINTS, seed)
-    points = np.concatenate([template, surface_samples(template, template_faces, TEMPLATE_SAMPLES, seed)])
+    samples, sample_normals = surface_samples(template, template_faces, TEMPLATE_SAMPLES, seed, normals=True)
+    points = np.concatenate([template, samples])
+    normals = np.concatenate([vertex_normals(template, template_faces), sample_normals])
     size = float(np.linalg.norm(template.max(0) - template.min(0)))
     tree = cKDTree(points)
     t_mu, u_mu = points.mean(0), pts.mean(0)
@@ -203,7 +245,7 @@ def auto_align(template: np.ndarray, template_faces: np.ndarray, user: np.ndarra
     if landmarks is not None:
         centre, radius = _region_ball(template, landmarks)
         allowed = np.linalg.norm(points - centre, axis=1) < radius  # the face proper
-        best[1:] = _icp(pts, points, tree, *best[1:], ICP_ITERATIONS, allowed)
+        best[1:] = _icp_plane(pts, points, normals, tree, *best[1:], PLANE_ITERATIONS, allowed)
     d, _ = tree.query(best[1] * pts @ best[2].T + best[3])
     inliers = float((d < 0.02 * size).mean())
     # invert: template -> user is x -> (R^T (x - t)) / s
