@@ -33,6 +33,7 @@ from . import fit_data
 from .fit_data import ICT, REPO, SEQUENCE
 
 GOALS = {"mean_mm": 0.3, "p95_mm": 1.0, "fit_50k_s": 60.0}
+OTHER_IDENTITIES = (2, 3)  # seeds of the heads the automatic alignment is also measured on
 POSE_AXIS, POSE_DEG, POSE_SHIFT = np.array([0.3, 1.0, 0.2]), 25.0, np.array([30.0, -50.0, 200.0])
 
 
@@ -173,10 +174,19 @@ def run(quick: bool = False, nricp: bool = False, out: Path | None = None) -> di
     if nricp:
         with _nricp():
             rows[f"{base}+nricp_amberg"] = row(f"{base}+nricp_amberg", *meshes[base])
+    others = {}  # the automatic alignment on other identities (heads further from the template's)
+    for seed in () if quick else OTHER_IDENTITIES:
+        other = fit_data.identity(ict, seed=seed)
+        v, f = fit_data.remeshings(other, ict.faces, ict.landmarks, large=False)[base]
+        name = f"identity_{seed}/{base}+auto_alignment"
+        others[name] = measure(name, v, f, other, ict, template, tlm, animate, animate(other), landmarks="auto",
+                               animate_fitted=through_fit)
     result = {"animation": source, "sequence": list(SEQUENCE), "frames": len(gt_frames), "identity_seed": 1,
               "pose": {"axis": POSE_AXIS.tolist(), "degrees": POSE_DEG, "shift_mm": POSE_SHIFT.tolist()},
               "goals": GOALS, "remeshings": {k: {q: w for q, w in r.items() if not q.startswith("_")}
                                              for k, r in rows.items()},
+              "other_identities_auto": {k: {q: w for q, w in r.items() if not q.startswith("_")}
+                                        for k, r in others.items()},
               "speed": speed(ict, head, template, tlm, fm, large=not quick)}
     folder = Path(out) if out is not None else (Path(tempfile.mkdtemp()) if quick else REPO / "docs")
     from .fit_report import write_report

@@ -88,7 +88,19 @@ def _markdown(r: dict) -> str:
               "`+auto_alignment` is the fit without landmarks (a similarity ICP from 48 start rotations, refined "
               "point-to-plane on the face proper, then two registrations, the second from the 68 landmarks the "
               "first found; `landmark_shift_mm` in the JSON is how far the first moved them)" + _auto_note(r) + ".",
-              "", "![per-vertex error, mean over the sequence](img/fit_errors.png)", "",
+              ""]
+    others = r.get("other_identities_auto", {})
+    if others:
+        lines += ["The automatic alignment on other identities (seeds of the same identity model), where it must "
+                  "either meet the goal or say it is unsure (a `FitWarning` that says how to give landmarks):", "",
+                  "| identity / re-meshing | vertices | mean (mm) | p95 (mm) | goal met | said unsure |",
+                  "|---|---:|---:|---:|:---:|:---:|"]
+        for name, x in others.items():
+            met = x["mean_mm"] <= g["mean_mm"] and x["p95_mm"] <= g["p95_mm"]
+            lines.append(f"| {name} | {x['vertices']:,} | {x['mean_mm']:.3f} | {x['p95_mm']:.3f} | "
+                         f"{'yes' if met else 'no'} | {'yes' if x['unsure'] else 'no'} |")
+        lines.append("")
+    lines += ["![per-vertex error, mean over the sequence](img/fit_errors.png)", "",
               "Per-vertex error (mean over the sequence), front and side; the colour scale ends at "
               f"{VMAX_MM} mm.", ""]
     warned = {k: v["warnings"] for k, v in r["remeshings"].items() if v["warnings"]}

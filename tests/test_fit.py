@@ -248,3 +248,13 @@ def test_cli_refuses_a_mesh_that_is_not_a_face_in_one_line(tmp_path, capsys):
     assert e.value.code == 2 and "does not look like a face" in err and "--landmarks" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "ball.fit.npz").exists()
+
+
+def test_an_unsure_automatic_alignment_says_how_to_give_landmarks(fm, monkeypatch):
+    import facemotion_runtime.fit_align as fit_align
+
+    monkeypatch.setattr(fit_align, "UNSURE_RESIDUAL", 0.0)  # every residual is "loose" now
+    face = fm.face
+    with pytest.warns(FitWarning, match=r"automatic alignment is unsure: this head.s shape differs.*--landmarks FILE"):
+        ff = fm.fit(Mesh(face.vertices @ _rotation(6).T, face.faces))
+    assert ff.report["unsure"] and ff.report["alignment"] == "automatic"

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import FitError
-from .fit_align import Similarity, auto_align, check_landmarks, read_landmarks, umeyama
+from .fit_align import UNSURE_GAP, Similarity, auto_align, check_landmarks, read_landmarks, umeyama
 from .fit_register import SCHEDULE, register, vertex_normals
 from .fit_surface import Surface
 from .fitted import FittedFace
@@ -150,11 +150,7 @@ def fit_face(template: Mesh, landmark_indices: np.ndarray, mesh: str | os.PathLi
         report.update(alignment="automatic", alignment_residual=auto.residual, runner_up=auto.runner_up,
                       unsure=auto.unsure)
         if auto.unsure and auto.inliers >= FACE_INLIERS:
-            warnings.warn(
-                f"the automatic alignment is unsure (residual {100 * auto.residual:.1f} % of the face size, "
-                f"the next orientation's is {auto.runner_up / max(auto.residual, 1e-12):.2f}x as large); check "
-                "the result, or give 68 landmarks: --landmarks FILE (68 vertex indices or x y z points, "
-                "Multi-PIE order)", FitWarning, stacklevel=3)
+            warnings.warn(_unsure_message(auto), FitWarning, stacklevel=3)
     bar = _bar(progress, sum(s[-1] for s in schedule) * (1 if user_lm is not None else 2))
     step = None if bar is None else (lambda i, n: bar.update(1))
     rot, shift, user_c, x0 = _aligned(sim, user, tv, used, user_lm is not None, report)
@@ -180,6 +176,20 @@ def fit_face(template: Mesh, landmark_indices: np.ndarray, mesh: str | os.PathLi
                                        "p95": float(np.percentile(hits.distances, 95))})
     return FittedFace(user.vertices, user.faces, reg.vertices, template.topology_hash, corners,
                       hits.barycentric, offsets, user_landmarks, user.uv, report, rotation=rot, translation=shift)
+
+
+def _unsure_message(auto) -> str:
+    """Why an automatic alignment is unsure, and how to give landmarks instead."""
+    if auto.runner_up < UNSURE_GAP * auto.residual:
+        why = (f"another orientation fits almost as well ({auto.runner_up / max(auto.residual, 1e-12):.2f}x the "
+               "best one's gap), so the face may be turned the wrong way")
+    else:
+        why = (f"this head's shape differs from the bundled face's (a median gap of {100 * auto.residual:.2f} % "
+               "of its size after the best similarity), so the mouth and jaw may land a few mm off and the "
+               "animation be off there by about 1 mm")
+    return (f"the automatic alignment is unsure: {why}; check the result, or give 68 landmarks for an accurate "
+            "fit: --landmarks FILE (API: landmarks=), 68 vertex indices or x y z points in Multi-PIE order "
+            "(.json, .npy or .txt)")
 
 
 def _aligned(sim: Similarity, user: UserMesh, tv: np.ndarray, used: np.ndarray, given: bool, report: dict):

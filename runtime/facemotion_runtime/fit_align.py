@@ -29,7 +29,10 @@ PLANE_ITERATIONS = 30  # point-to-plane steps of the final refinement on the fac
 COARSE_POINTS, COARSE_ITERATIONS = 800, 12  # every start runs this cheaper ICP first
 REFINED = 4  # the best coarse starts run the full ICP
 TRIM = 0.8  # fraction of closest pairs kept by each ICP step
-UNSURE_RESIDUAL = 0.01  # median residual / template size above which an alignment is unsure
+#: median gap user -> template after the whole-head ICP, / the template's size, above which an alignment is
+#: unsure: measured on re-meshed ICT identities (benchmarks/fit.py), heads at <= 0.5 % met the accuracy goal
+#: without landmarks, heads at >= 0.6 % did not (their mouths land a few mm off)
+UNSURE_RESIDUAL = 0.0055
 UNSURE_GAP = 1.25  # a distinct rotation whose residual is within this factor of the best makes it unsure
 
 
