@@ -68,8 +68,9 @@ class FrameFolderWriter(ChunkWriter):
 
     def _add(self, chunk) -> None:
         t = self.frames_written
+        uv = {} if self.info.uv is None else {"uv": self.info.uv}
         for v in chunk.vertices:
-            write_mesh(self._dir.tmp / f"frame_{t:05d}{self.suffix}", v, chunk.faces, self.info.uv)
+            write_mesh(self._dir.tmp / f"frame_{t:05d}{self.suffix}", v, chunk.faces, **uv)
             t += 1
 
     def _commit(self) -> None:
