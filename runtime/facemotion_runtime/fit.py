@@ -8,8 +8,8 @@
    or the automatic alignment, which warns when it is unsure;
 3. non-rigid registration of the template onto the mesh (:mod:`~.fit_register`), landmarks pulled to theirs;
    without landmarks it runs twice: the 68 landmarks the first registration found are then taken as
-   given (a new similarity, then a registration that pulls them), which settles the mouth and the jaw
-   where a similarity of two different heads leaves them a few mm apart;
+   given (a new similarity, then a registration that pulls them): a similarity of two different heads
+   leaves the mouth and the jaw a few mm apart, and the second pass brings them closer (docs/fit.md);
 4. the correspondence (:mod:`~.fit_surface`): each user vertex -> the closest point of the fitted template
    (a triangle, barycentric weights and the small offset left), stored in a :class:`~.fitted.FittedFace`.
 
