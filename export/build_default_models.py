@@ -14,7 +14,8 @@ notice ships in the bundle as ``LICENSE-ICT-FaceKit.txt``):
 3. Motion3DGAN: ``training.data.augment.augment`` (real + geodesic-augmented transitions), then
    ``training.gan.train.train``;
 4. export (``export.export_decoder`` / ``export.export_generator``), ``face.ply`` (the decoder's template
-   neutral, mm); then the other decoder kinds (``export.build_kinds``: ``rig.npz``, ``linear.npz``), every
+   neutral, mm); then the other decoder kinds (``export.build_kinds``: ``rig.npz``, ``linear.npz``, and the landmark
+   fit ``landmark_fit.npz`` with S2D-Dec's smoothing steps, :mod:`export.landmark_fit`), every
    kind scored on held-out subjects, the most accurate the default; ``manifest.json`` with those numbers;
 5. checks: torch vs onnxruntime on random and real inputs at batch 1 and 17, the runtime loading the
    folder, model sizes; written to ``docs/results/export_parity.json``.
@@ -47,7 +48,7 @@ REPO = Path(__file__).resolve().parents[1]
 MAX_MODEL_BYTES = 8 * 2**20
 #: the wheel's per-part budget (bytes) for what models/ ships; the wheel stays < 20 MB in all
 MODEL_BUDGET = {"generator.onnx": 2 * 2**20, "decoder.onnx": 8 * 2**20, "face.ply": 2**20, "rig.npz": 2 * 2**20,
-                "linear.npz": 2**17, "LICENSE-ICT-FaceKit.txt": 2**12, "manifest.json": 2**18}
+                "linear.npz": 2**17, "landmark_fit.npz": 2 * 2**20, "LICENSE-ICT-FaceKit.txt": 2**12, "manifest.json": 2**18}
 MAX_BUNDLE_BYTES = 14 * 2**20
 PRESET, RIG = "coma-emotions", "ict"  # what ships in models/
 ICT_LICENCE = "LICENSE-ICT-FaceKit.txt"

@@ -14,11 +14,12 @@ from pathlib import Path
 import onnx
 from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.decoders import LINEAR_FILE, RIG_FILE
+from facemotion_runtime.landmark_fit import LANDMARK_FIT_FILE
 from facemotion_runtime.models import FORMAT_VERSION, MANIFEST, sha256_file
 
 from .metadata import read
 
-FILE_KINDS = {RIG_FILE: "rig", LINEAR_FILE: "linear"}
+FILE_KINDS = {RIG_FILE: "rig", LINEAR_FILE: "linear", LANDMARK_FIT_FILE: "landmark_fit"}
 
 
 def describe(path: Path) -> dict:

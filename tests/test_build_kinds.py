@@ -79,3 +79,68 @@ def test_runtime_loads_every_built_kind(built):
     for kind in ("s2d", "linear", "rig"):
         seq = FaceMotion.load(out, threads=1, decoder=kind).generate(["neutral", "high_smile"], seed=0, frames=6)
         assert seq.blendshapes.shape == (6, 52) and np.isfinite(seq.vertices).all()
+
+
+def test_s2d_and_linear_land_on_their_landmarks_rig_reports_its_residual(built):
+    """Issue 14 goal 3: decoded landmark vertices within 0.05 mm of the requested landmarks (before the
+    landmark fit the stand-in S2D and the fitted linear map miss them by far more)."""
+    from facemotion_runtime.decoders import open_decoder
+    from facemotion_runtime.models import ModelBundle
+
+    out, spec = built
+    bundle = ModelBundle.load(out)
+    assert bundle.manifest["files"]["landmark_fit.npz"]["kind"] == "landmark_fit"
+    rng = np.random.default_rng(1)
+    lm = bundle.decoder_contract.landmarks
+    x = (rng.normal(0, 1.0, (7, 68, 3)) * np.linspace(0.2, 2.0, 68)[None, :, None]).astype(np.float32)
+    for kind in ("s2d", "linear"):
+        assert spec["kinds"][kind]["landmark_fit"] == "landmark_fit.npz"
+        before = np.abs(open_decoder(bundle, kind, refine=False).decode(x)[:, lm] - x).max()
+        after = np.linalg.norm(open_decoder(bundle, kind).decode(x)[:, lm] - x, axis=-1).max()
+        assert after < 0.05 < before, (kind, before, after)
+    rig = open_decoder(bundle, "rig")
+    assert rig.landmark_fit is None and np.abs(rig.decode(x)[:, lm] - x).max() > 0.05
+
+
+def test_linear_blendshapes_shortcut_equals_the_solve_on_the_corrected_field(built):
+    """The linear kind's weights skip the pass over the vertices; with the landmark fit they must still be
+    the weights of its (corrected) dense output."""
+    from facemotion_runtime.decoders import open_decoder
+    from facemotion_runtime.models import ModelBundle
+
+    bundle = ModelBundle.load(built[0])
+    dec = open_decoder(bundle, "linear")
+    dec.settings["blendshapes"] = "dense"
+    x = np.random.default_rng(2).normal(0, 1.0, (5, 68, 3)).astype(np.float32)
+    dense = dec.decode(x)
+    np.testing.assert_allclose(dec.blendshapes(x, dense), dec.weights_from_dense(dense), atol=2e-4)
+
+
+def test_decoder_quality_measures_before_and_after_on_held_out_frames(built):
+    """benchmarks.decoder_quality (what writes docs/results/s2d.json's decoder_quality): the refinements
+    take the landmark residual of s2d and linear under 0.05 mm; rig keeps its residual; the markdown block
+    replaces itself in docs/s2d.md."""
+    from benchmarks.decoder_quality import measure, section
+    from facemotion_runtime.models import ModelBundle
+    from training.data.procedural import make_rig
+    from training.data.recipes import recipes_for
+    from training.data.synth.heldout import heldout_frames
+    from training.s2d.report_md import MARK, splice
+
+    bundle = ModelBundle.load(built[0])
+    held = heldout_frames(make_rig(), KIND_LABELS, recipes_for(KIND_LABELS), subjects=1, seed=7, frame_step=10)
+    scores, pics = measure(bundle, held)
+    for kind in ("s2d", "linear"):
+        before, after = scores[kind]["before"], scores[kind]["after"]
+        assert after["landmark_residual_mm"]["max"] < 0.05 < before["landmark_residual_mm"]["max"]
+        assert after["roughness_ratio"] > 0 and 0 <= scores[kind]["worse_vertices"] <= 1
+    assert scores["rig"]["before"] == {**scores["rig"]["after"], "decode_ms_per_frame":
+                                       scores["rig"]["before"]["decode_ms_per_frame"]}
+    assert scores["rig"]["after"]["landmark_residual_mm"]["max"] > 0.05
+    assert len(pics["frames"]) == 2 and pics["s2d"]["after"].shape == pics["truth"].shape
+    q = {"command": "x", "frames": len(held), "subjects": 1, "default": bundle.default_decoder,
+         "refine": {"length_mm": 16, "smooth": {}}, "scores": scores, "picture": "p.png"}
+    block = section("ours", q)
+    doc = "# t\n\n## Figures\n\n## Details\n\nend\n"
+    once = splice(doc, block)
+    assert once.index(MARK[0]) < once.index("## Details") and splice(once, block) == once

@@ -21,6 +21,13 @@ The manifest's ``decoders`` section says which kinds a bundle has and which is i
                  "scores": {...}}
 
 A bundle without the section has the ``s2d`` kind only (and no blendshapes).
+
+Two fixed refinements follow the decode (:meth:`Decoder.refine`), each only where the kind's manifest
+entry asks for it: ``"smooth": {"iterations": k, "step": s}`` (k explicit uniform-Laplacian steps,
+:class:`~.surface_smooth.MeshLaplacian`: S2D-Dec's fields are rougher than real expressions), then
+``"landmark_fit": "landmark_fit.npz"`` (:class:`~.landmark_fit.LandmarkFit`: the landmark vertices
+land exactly on the requested landmark displacements, the residual spread smoothly around them).
+``rig`` has neither: it keeps the residual of its bounded solve.
 """
 
 from __future__ import annotations
@@ -34,6 +41,8 @@ from .arkit_names import ARKIT_INDEX, ARKIT_NAMES
 from .arkit_rig import ArkitRig
 from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
+from .landmark_fit import LandmarkFit, load_landmark_fit
+from .surface_smooth import MeshLaplacian
 
 DECODER_KINDS = ("s2d", "linear", "rig")
 RIG_FILE = "rig.npz"
@@ -57,12 +66,25 @@ class Decoder:
 
     kind = ""
 
-    def __init__(self, rig: ArkitRig | None, landmarks: np.ndarray, settings: dict | None = None):
+    def __init__(self, rig: ArkitRig | None, landmarks: np.ndarray, settings: dict | None = None,
+                 landmark_fit: LandmarkFit | None = None, laplacian: MeshLaplacian | None = None):
         self.rig = rig
         self.landmarks = np.asarray(landmarks, np.int64)
         self.settings = dict(settings or {})
+        #: the refinements of :meth:`refine` (None: that step is off)
+        self.landmark_fit, self.laplacian = landmark_fit, laplacian
         self._landmark_solver: BoundedLeastSquares | None = None
         self._dense_solver: BoundedLeastSquares | None = None
+
+    def refine(self, dense: np.ndarray, landmark_displacement: np.ndarray) -> np.ndarray:
+        """The fixed steps after the decode: smoothing (``settings["smooth"]``, with a :attr:`laplacian`),
+        then the landmark fit (with a :attr:`landmark_fit`)."""
+        smooth = self.settings.get("smooth") or {}
+        if self.laplacian is not None and int(smooth.get("iterations", 0)) > 0:
+            dense = self.laplacian.smooth(dense, int(smooth["iterations"]), float(smooth.get("step", 1.0)))
+        if self.landmark_fit is not None:
+            dense = self.landmark_fit.apply(dense, landmark_displacement)
+        return dense
 
     # ------------------------------------------------------------------------------------- solvers
     def landmark_solver(self) -> BoundedLeastSquares:
@@ -130,8 +152,9 @@ class S2dDecoder(Decoder):
     kind = "s2d"
 
     def __init__(self, model, rig: ArkitRig | None, landmarks: np.ndarray, settings: dict | None = None,
-                 chunk: int = DECODE_CHUNK):
-        super().__init__(rig, landmarks, settings)
+                 chunk: int = DECODE_CHUNK, landmark_fit: LandmarkFit | None = None,
+                 laplacian: MeshLaplacian | None = None):
+        super().__init__(rig, landmarks, settings, landmark_fit, laplacian)
         self.model, self.chunk = model, max(1, int(chunk))
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
@@ -139,7 +162,7 @@ class S2dDecoder(Decoder):
         step = max(1, int(chunk or self.chunk))
         if not len(d):
             return np.zeros((0, self.rig.num_vertices if self.rig else 0, 3), np.float32)
-        return self.model.run_chunks("landmark_displacement", d, step)  # up to ``threads`` runs at once
+        return self.refine(self.model.run_chunks("landmark_displacement", d, step), d)  # ``threads`` runs at once
 
 
 class LinearDecoder(Decoder):
@@ -148,29 +171,43 @@ class LinearDecoder(Decoder):
     kind = "linear"
 
     def __init__(self, rig: ArkitRig, coefficient_map: np.ndarray, landmarks: np.ndarray,
-                 settings: dict | None = None):
-        super().__init__(rig, landmarks, settings)
+                 settings: dict | None = None, landmark_fit: LandmarkFit | None = None):
+        super().__init__(rig, landmarks, settings, landmark_fit)
         self.map = np.asarray(coefficient_map, np.float32)
         if self.map.shape != (3 * len(self.landmarks), len(ARKIT_NAMES)):
             raise ModelError(f"{LINEAR_FILE}: map must be ({3 * len(self.landmarks)}, 52), got {self.map.shape}")
         self._gram_full: np.ndarray | None = None
+        self._gram_fit: np.ndarray | None = None
 
     def coefficients(self, landmark_displacement: np.ndarray) -> np.ndarray:
         d = np.asarray(landmark_displacement, np.float32)
         return d.reshape(len(d), -1) @ self.map
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
-        return self.rig.evaluate(self.coefficients(landmark_displacement))
+        return self.refine(self.rig.evaluate(self.coefficients(landmark_displacement)), landmark_displacement)
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
         if self.settings.get("blendshapes", "dense") == "landmarks":
             return self.weights_from_landmarks(landmark_displacement)
-        # the dense output is c @ D, so A^T b = c (D D_free^T): no pass over the vertices
+        if self.laplacian is not None and (self.settings.get("smooth") or {}).get("iterations"):
+            return self.weights_from_dense(dense)
+        # the dense output is c @ D + W r (r: the landmark residual), so A^T b = c (D D_free^T) + r (W^T D_free^T):
+        # no pass over the vertices
         solver = self.dense_solver()
         if self._gram_full is None:
             flat = self.rig.flat.astype(np.float64)
             self._gram_full = flat @ flat[solver.free].T
-        return solver.solve_normal(self.coefficients(landmark_displacement).astype(np.float64) @ self._gram_full)
+        c = self.coefficients(landmark_displacement).astype(np.float64)
+        rhs = c @ self._gram_full
+        if self.landmark_fit is not None:
+            deltas = self.rig.deltas
+            if self._gram_fit is None:  # (K * 3, free): sum_v W[v, k] D[s, v, xyz]
+                g = np.einsum("vk,svc->kcs", self.landmark_fit.weights.astype(np.float64), deltas[solver.free])
+                self._gram_fit = g.reshape(-1, g.shape[-1])
+            raw = (c @ deltas[:, self.landmarks].reshape(len(deltas), -1).astype(np.float64))
+            r = np.asarray(landmark_displacement, np.float64).reshape(len(c), -1) - raw
+            rhs = rhs + r @ self._gram_fit
+        return solver.solve_normal(rhs)
 
 
 class RigDecoder(Decoder):
@@ -210,17 +247,31 @@ def check_kind(kind: str, available) -> str:
     return kind
 
 
-def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK) -> Decoder:
-    """The ``kind`` decoder of a :class:`~.models.ModelBundle` (default: the bundle's default kind)."""
+def bundle_landmark_fit(bundle, settings: dict) -> LandmarkFit | None:
+    """The :class:`LandmarkFit` a kind's manifest entry names (``"landmark_fit"``), or None."""
+    name = settings.get("landmark_fit")
+    if not name:
+        return None
+    dc = bundle.decoder_contract
+    return bundle.read_model_file(str(name), lambda path, data: load_landmark_fit(
+        path, data, landmarks=dc.landmarks, num_vertices=dc.num_vertices))
+
+
+def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK, refine: bool = True) -> Decoder:
+    """The ``kind`` decoder of a :class:`~.models.ModelBundle` (default: the bundle's default kind);
+    ``refine`` False leaves out the smoothing and the landmark fit (the decoder as it was trained)."""
     kind = check_kind(kind or bundle.default_decoder, bundle.decoder_kinds)
     settings = bundle.decoders["kinds"][kind]
     rig = bundle.arkit_rig()
     landmarks = bundle.decoder_contract.landmarks
+    fit = bundle_landmark_fit(bundle, settings) if refine and kind != "rig" else None
     if kind == "s2d":
-        return S2dDecoder(bundle.decoder, rig, landmarks, settings, chunk)
+        smooth = refine and int((settings.get("smooth") or {}).get("iterations", 0)) > 0
+        lap = MeshLaplacian(bundle.face.faces, bundle.decoder_contract.num_vertices) if smooth else None
+        return S2dDecoder(bundle.decoder, rig, landmarks, settings, chunk, fit, lap)
     if rig is None:
         raise ModelError(f"the '{kind}' decoder needs {RIG_FILE}, which the manifest does not list; rebuild the models")
     if kind == "linear":
         return LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
-                             landmarks, settings)
+                             landmarks, settings, fit)
     return RigDecoder(rig, landmarks, settings)

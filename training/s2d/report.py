@@ -1,7 +1,8 @@
 """The S2D-Dec evaluation's outputs: ``docs/results/s2d.json``, the figures and ``docs/s2d.md``.
 
 :func:`write_outputs` saves this run's rig states (:mod:`.eval_state`), merges the other rigs', and writes
-the JSON, the figures (:mod:`.report_figures`) and the markdown (:mod:`.report_md`).
+the JSON, the figures (:mod:`.report_figures`) and the markdown (:mod:`.report_md`). The section
+``benchmarks.decoder_quality`` measured (``decoder_quality`` in the JSON, the marked block of the markdown) is kept.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ from facemotion_runtime._atomic import atomic_path
 
 from .eval_state import merged_state, save_rig_states
 from .report_figures import cumulative_plot, heatmap_figure
-from .report_md import PROTOCOLS, render_markdown
+from .report_md import MARK, PROTOCOLS, render_markdown, splice
+
+KEPT_KEYS = ("decoder_quality",)
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -29,8 +32,11 @@ def write_outputs(state: dict, settings, out: str | os.PathLike, figures: bool =
     st = merged_state(state)
     rigs = [r for r in ("ours", "ict") if r in st["results"]] + \
         [r for r in st["results"] if r not in ("ours", "ict")]
+    kept = {}  # sections other scripts measured (benchmarks.decoder_quality: decoder_quality) survive a rerun
+    if (out / "results" / "s2d.json").is_file():
+        kept = {k: v for k, v in json.loads((out / "results" / "s2d.json").read_text()).items() if k in KEPT_KEYS}
     _atomic_write(out / "results" / "s2d.json",
-                  json.dumps({r: st["results"][r] for r in rigs}, indent=1, sort_keys=False) + "\n")
+                  json.dumps({**{r: st["results"][r] for r in rigs}, **kept}, indent=1, sort_keys=False) + "\n")
     made: dict[str, dict[str, str]] = {}
     for rig in rigs:
         stats = st["stats"].get(rig) or {}
@@ -48,4 +54,8 @@ def write_outputs(state: dict, settings, out: str | os.PathLike, figures: bool =
         for kind in ("cumulative", "heatmap"):
             if (out / "img" / f"s2d_{kind}_{rig}.png").is_file():
                 made[rig][kind] = f"s2d_{kind}_{rig}.png"
-    _atomic_write(out / "s2d.md", render_markdown(st, rigs, made, settings))
+    text = render_markdown(st, rigs, made, settings)
+    old = (out / "s2d.md").read_text() if (out / "s2d.md").is_file() else ""
+    if MARK[0] in old and MARK[1] in old:
+        text = splice(text, MARK[0] + old.split(MARK[0], 1)[1].split(MARK[1], 1)[0] + MARK[1] + "\n")
+    _atomic_write(out / "s2d.md", text)

@@ -183,3 +183,17 @@ def render_markdown(st: dict, rigs: list[str], figures: dict, settings) -> str:
 
 def _num(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+#: the block of docs/s2d.md that :mod:`benchmarks.decoder_quality` writes (kept when the report reruns)
+MARK = ("<!-- decoder-quality -->", "<!-- /decoder-quality -->")
+
+
+def splice(markdown: str, block: str) -> str:
+    """``markdown`` with the marked block replaced by ``block`` (inserted before ``## Details`` if absent)."""
+    if MARK[0] in markdown and MARK[1] in markdown:
+        head, rest = markdown.split(MARK[0], 1)
+        return head + block.rstrip("\n") + rest.split(MARK[1], 1)[1]
+    at = markdown.find("\n## Details")
+    at = len(markdown) if at < 0 else at + 1
+    return markdown[:at] + block + "\n" + markdown[at:]
