@@ -7,7 +7,8 @@ heldout_frames`, 4 subjects, every 6th frame, seed 1000), through the runtime
 and ``after`` (as the bundle ships it: S2D-Dec's smoothing steps and the landmark fit):
 
 * ``dense_mm``: mean per-vertex error; ``off_landmark_mm``: the same over the non-landmark vertices;
-  ``worse_vertices``: fraction of vertices whose mean error rose from before to after;
+  ``worse_vertices``: fraction of vertices whose mean error rose from before to after, ``vertex_rise_mm``
+  the 99th percentile and the largest of those per-vertex rises;
 * ``landmark_residual_mm``: ``max`` and ``mean`` of |decoded landmark vertex - requested landmark| (mm);
 * ``roughness_ratio``: mean over frames of ``mean |L d| / mean |d|`` (uniform graph Laplacian, the moving
   vertices of the truth, > 0.1 mm) of the decoded field over the same of the true field
@@ -67,7 +68,10 @@ def measure(bundle: ModelBundle, held) -> tuple[dict, dict]:
                 "roughness_ratio": round(float(lap.roughness(out, moving).mean()) / true_rough, 3),
                 "decode_ms_per_frame": round(1000 * secs / len(out), 2)}
             decoded[kind][stage] = out[pics]
-        scores[kind]["worse_vertices"] = round(float(np.mean(vertex_err["after"] > vertex_err["before"] + 1e-6)), 4)
+        rise = vertex_err["after"] - vertex_err["before"]
+        scores[kind]["worse_vertices"] = round(float(np.mean(rise > 1e-6)), 4)
+        scores[kind]["vertex_rise_mm"] = {"p99": round(float(np.percentile(rise, 99)), 5),
+                                          "max": round(float(rise.max()), 5)}
     scores["true_roughness"] = round(true_rough, 5)
     return scores, {"frames": pics, "truth": truth[pics], **decoded}
 
@@ -95,7 +99,7 @@ def close_up(bundle: ModelBundle, held, decoded: dict, path: Path) -> Path:
     neutral = held.neutrals[0]
     lm = np.asarray(held.landmarks)
     mouth = neutral[lm[48:68]]
-    lo, hi = mouth.min(0) - np.array([22.0, 18.0, 0]), mouth.max(0) + np.array([22.0, 22.0, 0])
+    lo, hi = mouth.min(0) - np.array([38.0, 20.0, 0]), mouth.max(0) + np.array([38.0, 34.0, 0])
     keep = np.all((neutral[:, :2] >= lo[:2]) & (neutral[:, :2] <= hi[:2]), axis=1) & (neutral[:, 2] > mouth[:, 2].min() - 25)
     sub = faces[keep[faces].all(1)]
     cols = [("truth", decoded["truth"]), ("S2D-Dec as trained", decoded["s2d"]["before"]),
@@ -105,7 +109,7 @@ def close_up(bundle: ModelBundle, held, decoded: dict, path: Path) -> Path:
     for r, frame in enumerate(decoded["frames"]):
         fit = (neutral + decoded["truth"][r])[keep]
         for c, (title, fields) in enumerate(cols):
-            img = render(neutral + fields[r], sub, size=(420, 360), fit=fit, view=18.0)
+            img = render(neutral + fields[r], sub, size=(440, 360), fit=fit, view=18.0)
             axes[r, c].imshow(img)
             axes[r, c].set_axis_off()
             axes[r, c].set_title(f"{held.labels[frame]}: {title}", fontsize=9)
@@ -128,14 +132,15 @@ def section(rig: str, q: dict) -> str:
              f"{q['refine'].get('length_mm', '-')} mm; S2D-Dec smoothing: {q['refine'].get('smooth')}. "
              "Roughness ratio = decoded / true roughness (mean |L d| / mean |d| over moving vertices).\n",
              "| kind | dense mm before | after | off-landmark mm after | landmark residual max / mean mm before |"
-             " after | roughness ratio before | after | vertices worse | ms/frame before | after |",
+             " after | roughness ratio before | after | vertices worse (p99 / max rise mm) | ms/frame before | after |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind in sorted(k for k in s if isinstance(s[k], dict)):
         b, a = s[kind]["before"], s[kind]["after"]
         lines.append(f"| {kind} | {b['dense_mm']:.4f} | {a['dense_mm']:.4f} | {a['off_landmark_mm']:.4f} | "
                      f"{b['landmark_residual_mm']['max']:.3f} / {b['landmark_residual_mm']['mean']:.3f} | "
                      f"{a['landmark_residual_mm']['max']:.4f} / {a['landmark_residual_mm']['mean']:.4f} | "
-                     f"{b['roughness_ratio']:.2f} | {a['roughness_ratio']:.2f} | {100 * s[kind]['worse_vertices']:.1f} % | "
+                     f"{b['roughness_ratio']:.2f} | {a['roughness_ratio']:.2f} | {100 * s[kind]['worse_vertices']:.1f} % "
+                     f"({s[kind]['vertex_rise_mm']['p99']:.3f} / {s[kind]['vertex_rise_mm']['max']:.3f}) | "
                      f"{b['decode_ms_per_frame']:.1f} | {a['decode_ms_per_frame']:.1f} |")
     lines.append(f"\n![mouth and cheeks before / after](img/{q['picture']})\n")
     lines.append(MARK[1])

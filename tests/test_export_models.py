@@ -31,7 +31,7 @@ def test_manifest_files_and_budget():
     from export.build_default_models import MAX_BUNDLE_BYTES, MODEL_BUDGET
 
     files = read_manifest(MODELS)["files"]
-    assert set(files) == {"generator.onnx", "decoder.onnx", "face.ply", "rig.npz", "linear.npz",
+    assert set(files) == {"generator.onnx", "decoder.onnx", "face.ply", "rig.npz", "linear.npz", "landmark_fit.npz",
                           "LICENSE-ICT-FaceKit.txt"}
     sizes = {n: (MODELS / n).stat().st_size for n in [*files, "manifest.json"]}
     for name, size in sizes.items():
@@ -76,6 +76,10 @@ def test_default_kind_is_the_most_accurate_and_numbers_are_recorded():
 def test_every_kind_generates_on_the_ict_face(kind):
     fm = FaceMotion.load(MODELS, threads=1, decoder=kind)
     seq = fm.generate(["neutral", "happy", "surprise", "mouth_open", "neutral"], seed=0, frames=10)
+    f = np.asarray(fm.face.faces)
+    edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    edges = np.concatenate([edges, edges[:, ::-1]])  # both directions: each vertex's neighbours
+    degree = np.bincount(edges[:, 0], minlength=len(fm.face.vertices))
     assert seq.num_frames == 37 and seq.num_vertices == len(fm.face.vertices) > 10000
     assert np.isfinite(seq.vertices).all()
     d = np.linalg.norm(seq.vertices - fm.face.vertices, axis=-1)
@@ -85,12 +89,23 @@ def test_every_kind_generates_on_the_ict_face(kind):
     assert w.shape == (37, 52) and w.min() >= 0 and w.max() <= 1
     j = seq.blendshape_names.index("jawOpen")
     assert w[27, j] > w[0, j] + 0.1  # mouth_open's apex opens the jaw
+    track, _ = fm.landmark_track(["neutral", "happy", "surprise", "mouth_open", "neutral"], seed=0, frames=10)
+    if kind != "rig":  # landmark-exact (issue 14): the decoded landmark vertices are the generated landmarks
+        assert np.linalg.norm(seq.landmarks - track, axis=-1).max() < 0.05
     if kind == "s2d":  # every frame is the neutral plus the shipped decoder's output, run here in a separate
-        # onnxruntime session: equal up to float32 rounding (the build's parity is ~1e-6 mm)
-        track, _ = fm.landmark_track(["neutral", "happy", "surprise", "mouth_open", "neutral"], seed=0, frames=10)
+        # onnxruntime session, then the manifest's smoothing steps and landmark_fit.npz: equal up to float32
+        # rounding (the build's parity is ~1e-6 mm)
         sess = ort.InferenceSession(str(MODELS / "decoder.onnx"), providers=["CPUExecutionProvider"])
         x = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
         dense = np.concatenate([sess.run(None, {"landmark_displacement": x[i:i + 1]})[0] for i in range(len(x))])
+        smooth = fm.bundle.decoders["kinds"]["s2d"]["smooth"]
+        for _ in range(smooth["iterations"]):
+            nbr = np.zeros_like(dense)
+            np.add.at(nbr, (slice(None), edges[:, 0]), dense[:, edges[:, 1]])
+            dense = (1 - smooth["step"]) * dense + smooth["step"] * nbr / degree[None, :, None]
+        with np.load(MODELS / "landmark_fit.npz") as z:
+            w = z["weights"].astype(np.float32)
+        dense = dense + np.einsum("vk,tkc->tvc", w, x - dense[:, fm.landmark_indices])
         assert np.abs(seq.vertices - (fm.face.vertices + dense)).max() < 1e-3
 
 

@@ -26,7 +26,7 @@ MeshLaplacian`) is reported too. Resumable: every result is written to the JSON 
 entry already there is kept::
 
     nice -n 10 python -m training.s2d.nonlinear [--frames 1400 --test 400 --epochs 8,32] \
-        [--out docs/results/s2d_nonlinear.json]
+        [--out docs/results/s2d_nonlinear.json] [--report]   # --report: only the docs/s2d.md block
 """
 
 from __future__ import annotations
@@ -122,7 +122,9 @@ def _save(out: Path, res: dict) -> None:
         tmp.write_text(json.dumps(res, indent=1) + "\n")
 
 
-def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variants: list[str]) -> dict:
+def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variants: list[str],
+        partial: bool = False) -> dict:
+    """Measure what is missing from ``out`` (``partial``: train nothing, score stopped runs' best.pt)."""
     import torch
 
     from training.data.procedural import make_rig
@@ -150,7 +152,9 @@ def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variant
         data[name] = (y_tr[:, lm], y_tr, y_te[:, lm], y_te)
         entry = res["results"].setdefault(name, {"jaw": jaw, "jaw_open_max": jaw_max})
         lin = np.tensordot(w_te, rig.shape_deltas, axes=(-1, 0)).astype(np.float32)
-        entry["nonlinear_part_mm"] = round(float(np.linalg.norm(y_te - lin, axis=-1)[:, masks['jaw_mm']].mean()), 4)
+        part = np.linalg.norm(y_te - lin, axis=-1)
+        entry["nonlinear_part_mm"] = round(float(part[:, masks["jaw_mm"]].mean()), 4)
+        entry["nonlinear_part_cheek_mm"] = round(float(part[:, masks["cheek_mm"]].mean()), 4)
         entry["true_mm"] = round(float(np.linalg.norm(y_te, axis=-1).mean()), 4)
         if "linear_map" not in entry:
             m, c, ridge = fit_linear_map(y_tr[:, lm], y_tr)
@@ -164,10 +168,20 @@ def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variant
             if key in entry:
                 continue
             x_tr, y_tr, x_te, y_te = data[name]
+            folder = cache_root("s2d_nonlinear", f"{name}-{ep}ep-s{seed}")
+            if partial:  # score the best checkpoint of a run that was stopped early, marked as such
+                if (folder / "best.pt").is_file():
+                    from .checkpoint import load_checkpoint
+
+                    done = int(load_checkpoint(folder / "last.pt")["epoch"]) + 1
+                    entry[f"{key}_stopped"] = {**scores(predict(load_decoder(folder / "best.pt"), x_te), y_te, masks, lap),
+                                               "epochs": ep, "epochs_run": done}
+                    _save(out, res)
+                continue
             t0 = time.time()
             arr = S2DArrays(x_tr, y_tr, np.zeros(len(x_tr), np.int64), rig.neutral.astype(np.float32),
                             np.asarray(rig.faces, np.int64), lm, f"procedural one subject, {name}")
-            cfg = TrainConfig(out=str(cache_root("s2d_nonlinear", f"{name}-{ep}ep-s{seed}")), epochs=ep, seed=seed,
+            cfg = TrainConfig(out=str(folder), epochs=ep, seed=seed,
                               val_split="random", schedule="cosine", threads=1, progress=False)
             dec = load_decoder(train_s2d(arr, cfg))
             entry[key] = {**scores(predict(dec, x_te), y_te, masks, lap), "epochs": ep,
@@ -175,6 +189,40 @@ def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variant
             print(f"{name} {key}: {entry[key]}", file=sys.stderr, flush=True)
             _save(out, res)
     return res
+
+
+def section(res: dict) -> str:
+    """The docs/s2d.md block (between :data:`~.report_md.NONLINEAR_MARK`) of the results ``res``."""
+    from .report_md import NONLINEAR_MARK
+
+    epochs = sorted({int(k[4:].split("ep")[0]) for e in res["results"].values() for k in e if k.startswith("s2d_")})
+    cols = ["linear map"] + [f"S2D-Dec {e} ep" for e in epochs]
+    lines = [NONLINEAR_MARK[0], "\n## Where would S2D-Dec win? Non-linear data vs training length (rig `ours`)\n",
+             f"`{res.get('command', 'python -m training.s2d.nonlinear')}`: {res['rig']}, {res['train_frames']} "
+             f"training / {res['test_frames']} held-out frames of random weights (jawOpen + {len(res['shapes']) - 1} "
+             "mouth/brow shapes), the same frames for every decoder. Mean per-vertex error (mm) over all vertices; "
+             "in brackets over the jaw's vertices / the corrective shape's vertices. `non-linear part` = how far "
+             "the data is from the linear blend of the same weights, on the jaw / the corrective shape's vertices (mm).\n",
+             "| data | non-linear part mm (jaw / cheek) | " + " | ".join(cols) + " |", "|---" * (len(cols) + 2) + "|"]
+    for name, e in res["results"].items():
+        cells = []
+        for key in ["linear_map"] + [f"s2d_{ep}ep" for ep in epochs]:
+            r = e.get(key) or e.get(f"{key}_stopped")
+            cells.append("-" if r is None else f"{r['mm']:.4f} ({r['jaw_mm']:.3f} / {r['cheek_mm']:.3f})"
+                         + (f", {r['minutes']:.0f} min" if "minutes" in r else "")
+                         + (f", stopped after {r['epochs_run']} of {r['epochs']} epochs" if "epochs_run" in r else ""))
+        lines.append(f"| `{name}` (jaw {e['jaw']}, jawOpen <= {e['jaw_open_max']:g}) | {e['nonlinear_part_mm']:.3f} / "
+                     f"{e.get('nonlinear_part_cheek_mm', float('nan')):.3f} | "
+                     + " | ".join(cells) + " |")
+    lines.append(NONLINEAR_MARK[1])
+    return "\n".join(lines) + "\n"
+
+
+def write_section(res: dict, markdown: Path) -> None:
+    from .report_md import NONLINEAR_MARK, splice
+
+    with atomic_path(markdown) as tmp:
+        tmp.write_text(splice(markdown.read_text() if markdown.is_file() else "", section(res), NONLINEAR_MARK))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -185,10 +233,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", default="corrective,hinge-wide,linear-wide")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=repo_root() / "docs" / "results" / "s2d_nonlinear.json")
+    ap.add_argument("--markdown", type=Path, default=repo_root() / "docs" / "s2d.md")
+    ap.add_argument("--report", action="store_true", help="only write the docs/s2d.md block from --out")
+    ap.add_argument("--partial", action="store_true",
+                    help="train nothing: score the best checkpoint of runs stopped early (<key>_stopped)")
     a = ap.parse_args(argv)
-    res = run(a.out, a.frames, a.test, [int(e) for e in a.epochs.split(",")], a.seed, a.variants.split(","))
+    if a.report:
+        write_section(json.loads(a.out.read_text()), a.markdown)
+        return 0
+    res = run(a.out, a.frames, a.test, [int(e) for e in a.epochs.split(",") if e], a.seed, a.variants.split(","),
+              a.partial)
     res["command"] = "python -m training.s2d.nonlinear " + " ".join(argv if argv is not None else sys.argv[1:])
     _save(a.out, res)
+    write_section(res, a.markdown)
     print(json.dumps(res, indent=1))
     return 0
 

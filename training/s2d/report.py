@@ -15,7 +15,7 @@ from facemotion_runtime._atomic import atomic_path
 
 from .eval_state import merged_state, save_rig_states
 from .report_figures import cumulative_plot, heatmap_figure
-from .report_md import MARK, PROTOCOLS, render_markdown, splice
+from .report_md import MARKS, PROTOCOLS, marked_block, render_markdown, splice
 
 KEPT_KEYS = ("decoder_quality",)
 
@@ -32,7 +32,7 @@ def write_outputs(state: dict, settings, out: str | os.PathLike, figures: bool =
     st = merged_state(state)
     rigs = [r for r in ("ours", "ict") if r in st["results"]] + \
         [r for r in st["results"] if r not in ("ours", "ict")]
-    kept = {}  # sections other scripts measured (benchmarks.decoder_quality: decoder_quality) survive a rerun
+    kept = {}  # sections other scripts measured (benchmarks.decoder_quality) survive a rerun
     if (out / "results" / "s2d.json").is_file():
         kept = {k: v for k, v in json.loads((out / "results" / "s2d.json").read_text()).items() if k in KEPT_KEYS}
     _atomic_write(out / "results" / "s2d.json",
@@ -56,6 +56,8 @@ def write_outputs(state: dict, settings, out: str | os.PathLike, figures: bool =
                 made[rig][kind] = f"s2d_{kind}_{rig}.png"
     text = render_markdown(st, rigs, made, settings)
     old = (out / "s2d.md").read_text() if (out / "s2d.md").is_file() else ""
-    if MARK[0] in old and MARK[1] in old:
-        text = splice(text, MARK[0] + old.split(MARK[0], 1)[1].split(MARK[1], 1)[0] + MARK[1] + "\n")
+    for mark in MARKS:
+        block = marked_block(old, mark)
+        if block is not None:
+            text = splice(text, block, mark)
     _atomic_write(out / "s2d.md", text)

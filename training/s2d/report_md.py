@@ -185,15 +185,25 @@ def _num(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
-#: the block of docs/s2d.md that :mod:`benchmarks.decoder_quality` writes (kept when the report reruns)
+#: the blocks of docs/s2d.md that other scripts write (kept when the report reruns):
+#: :mod:`benchmarks.decoder_quality` and :mod:`training.s2d.nonlinear`
 MARK = ("<!-- decoder-quality -->", "<!-- /decoder-quality -->")
+NONLINEAR_MARK = ("<!-- nonlinear -->", "<!-- /nonlinear -->")
+MARKS = (MARK, NONLINEAR_MARK)
 
 
-def splice(markdown: str, block: str) -> str:
-    """``markdown`` with the marked block replaced by ``block`` (inserted before ``## Details`` if absent)."""
-    if MARK[0] in markdown and MARK[1] in markdown:
-        head, rest = markdown.split(MARK[0], 1)
-        return head + block.rstrip("\n") + rest.split(MARK[1], 1)[1]
+def marked_block(markdown: str, mark: tuple[str, str] = MARK) -> str | None:
+    """The ``mark`` block of ``markdown`` (markers included), or None."""
+    if mark[0] in markdown and mark[1] in markdown:
+        return mark[0] + markdown.split(mark[0], 1)[1].split(mark[1], 1)[0] + mark[1] + "\n"
+    return None
+
+
+def splice(markdown: str, block: str, mark: tuple[str, str] = MARK) -> str:
+    """``markdown`` with the ``mark`` block replaced by ``block`` (inserted before ``## Details`` if absent)."""
+    if mark[0] in markdown and mark[1] in markdown:
+        head, rest = markdown.split(mark[0], 1)
+        return head + block.rstrip("\n") + rest.split(mark[1], 1)[1]
     at = markdown.find("\n## Details")
     at = len(markdown) if at < 0 else at + 1
     return markdown[:at] + block + "\n" + markdown[at:]
