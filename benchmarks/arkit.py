@@ -91,8 +91,8 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
         "pca_train": {"frame_step": PCA_FRAME_STEP, "components": int(pca.n_components_)},
         "models": str(bundle.directory), "glb": glb_sizes_by_frames(fm),
         # what was measured (the generator plays no part): compare with models/manifest.json
-        "model_sha256": {n: bundle.manifest["files"][n]["sha256"] for n in ("decoder.onnx", "face.ply", "rig.npz",
-                                                                            "linear.npz") if n in bundle.manifest["files"]},
+        "model_sha256": {n: bundle.manifest["files"][n]["sha256"] for n in (
+            "decoder.onnx", "face.ply", "rig.npz", "linear.npz", "landmark_fit.npz") if n in bundle.manifest["files"]},
         "command": "python -m benchmarks.arkit " + " ".join(sys.argv[1:]), "seconds": None,
     }
     # a few apex frames for the picture: truth, rig from solved weights, S2D-Dec

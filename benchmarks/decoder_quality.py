@@ -39,6 +39,8 @@ from training.data.rig_files import repo_root
 from training.s2d.report_md import MARK, splice
 
 PICTURE_LABELS = ("high_smile", "mouth_open")
+GENERATED = (["neutral", "mouth_open"], 15)  # issue 14's measure: 15 frames of a generated neutral -> mouth_open
+TIMING_FRAMES, TIMING_REPEATS = 64, 5
 
 
 def measure(bundle: ModelBundle, held) -> tuple[dict, dict]:
@@ -56,24 +58,53 @@ def measure(bundle: ModelBundle, held) -> tuple[dict, dict]:
         scores[kind], decoded[kind], vertex_err = {}, {}, {}
         for stage, refine in (("before", False), ("after", True)):
             dec = open_decoder(bundle, kind, refine=refine)
-            t0 = time.perf_counter()
             out = dec.decode(held.landmark)
-            secs = time.perf_counter() - t0
             err = np.linalg.norm(out - truth, axis=-1)
             res = np.linalg.norm(out[:, lm] - held.landmark, axis=-1)
             vertex_err[stage] = err.mean(0)
             scores[kind][stage] = {
                 "dense_mm": round(float(err.mean()), 5), "off_landmark_mm": round(float(err[:, off].mean()), 5),
                 "landmark_residual_mm": {"max": round(float(res.max()), 5), "mean": round(float(res.mean()), 5)},
-                "roughness_ratio": round(float(lap.roughness(out, moving).mean()) / true_rough, 3),
-                "decode_ms_per_frame": round(1000 * secs / len(out), 2)}
+                "roughness_ratio": round(float(lap.roughness(out, moving).mean()) / true_rough, 3)}
             decoded[kind][stage] = out[pics]
         rise = vertex_err["after"] - vertex_err["before"]
         scores[kind]["worse_vertices"] = round(float(np.mean(rise > 1e-6)), 4)
         scores[kind]["vertex_rise_mm"] = {"p99": round(float(np.percentile(rise, 99)), 5),
                                           "max": round(float(rise.max()), 5)}
     scores["true_roughness"] = round(true_rough, 5)
+    generated_residuals(bundle, scores)
+    decode_times(bundle, held.landmark[:TIMING_FRAMES], scores)
     return scores, {"frames": pics, "truth": truth[pics], **decoded}
+
+
+def generated_residuals(bundle: ModelBundle, scores: dict) -> None:
+    """``generated_landmark_residual_mm`` (max) of each kind on the generator's own :data:`GENERATED` track."""
+    from facemotion_runtime import FaceMotion
+
+    fm = FaceMotion(bundle)
+    track, _ = fm.landmark_track(GENERATED[0], seed=0, frames=GENERATED[1])
+    x = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
+    lm = np.asarray(bundle.decoder_contract.landmarks, np.int64)
+    for kind in bundle.decoder_kinds:
+        for stage, refine in (("before", False), ("after", True)):
+            out = open_decoder(bundle, kind, refine=refine).decode(x)
+            scores[kind][stage]["generated_landmark_residual_mm"] = round(
+                float(np.linalg.norm(out[:, lm] - x, axis=-1).max()), 5)
+
+
+def decode_times(bundle: ModelBundle, x: np.ndarray, scores: dict) -> None:
+    """``decode_ms_per_frame``: median of :data:`TIMING_REPEATS` decodes of ``x``, before and after interleaved
+    (side by side in one run, one decoder thread)."""
+    for kind in bundle.decoder_kinds:
+        decs = {stage: open_decoder(bundle, kind, refine=stage == "after") for stage in ("before", "after")}
+        times: dict[str, list[float]] = {"before": [], "after": []}
+        for _ in range(TIMING_REPEATS + 1):
+            for stage, dec in decs.items():
+                t0 = time.perf_counter()
+                dec.decode(x)
+                times[stage].append(time.perf_counter() - t0)
+        for stage, t in times.items():  # the first round warms up
+            scores[kind][stage]["decode_ms_per_frame"] = round(1000 * float(np.median(t[1:])) / len(x), 2)
 
 
 def picture_frames(held) -> np.ndarray:
@@ -129,16 +160,23 @@ def section(rig: str, q: dict) -> str:
              f"`{q['command']}` on {q['frames']} held-out frames ({q['subjects']} new subjects, clean truth), "
              "through the runtime. *before* = the decoder as trained, *after* = as the bundle ships it "
              f"(default kind: `{q['default']}`). Landmark fit: `landmark_fit.npz`, length "
-             f"{q['refine'].get('length_mm', '-')} mm; S2D-Dec smoothing: {q['refine'].get('smooth')}. "
-             "Roughness ratio = decoded / true roughness (mean |L d| / mean |d| over moving vertices).\n",
+             f"{q['refine'].get('length_mm', '-')} mm; S2D-Dec smoothing: "
+             f"{(q['refine'].get('smooth') or {}).get('iterations', 0)} step(s) of "
+             f"{(q['refine'].get('smooth') or {}).get('step', 0)}. Roughness ratio = decoded / true roughness "
+             f"(mean |L d| / mean |d| over moving vertices; truth {s['true_roughness']:.4f}). Generated = the "
+             f"largest landmark residual on the generator's own {GENERATED[1]}-frame `{' -> '.join(GENERATED[0])}`. "
+             f"ms/frame: median of {TIMING_REPEATS} decodes of {TIMING_FRAMES} frames, before and after "
+             "interleaved, one thread, on the shared 2-core machine.\n",
              "| kind | dense mm before | after | off-landmark mm after | landmark residual max / mean mm before |"
-             " after | roughness ratio before | after | vertices worse (p99 / max rise mm) | ms/frame before | after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             " after | generated before / after mm | roughness ratio before | after | vertices worse (p99 / max rise mm) |"
+             " ms/frame before | after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind in sorted(k for k in s if isinstance(s[k], dict)):
         b, a = s[kind]["before"], s[kind]["after"]
         lines.append(f"| {kind} | {b['dense_mm']:.4f} | {a['dense_mm']:.4f} | {a['off_landmark_mm']:.4f} | "
                      f"{b['landmark_residual_mm']['max']:.3f} / {b['landmark_residual_mm']['mean']:.3f} | "
                      f"{a['landmark_residual_mm']['max']:.4f} / {a['landmark_residual_mm']['mean']:.4f} | "
+                     f"{b['generated_landmark_residual_mm']:.3f} / {a['generated_landmark_residual_mm']:.4f} | "
                      f"{b['roughness_ratio']:.2f} | {a['roughness_ratio']:.2f} | {100 * s[kind]['worse_vertices']:.1f} % "
                      f"({s[kind]['vertex_rise_mm']['p99']:.3f} / {s[kind]['vertex_rise_mm']['max']:.3f}) | "
                      f"{b['decode_ms_per_frame']:.1f} | {a['decode_ms_per_frame']:.1f} |")
@@ -158,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default="coma-emotions")
     ap.add_argument("--docs", type=Path, default=repo_root() / "docs")
     a = ap.parse_args(argv)
-    bundle = ModelBundle.load(a.models)
+    bundle = ModelBundle.load(a.models, threads=1)
     preset = get_preset(a.preset)
     held = heldout_frames(get_rig(a.rig), preset.labels, preset.recipes, subjects=HELDOUT_SUBJECTS,
                           seed=HELDOUT_SEED, frame_step=HELDOUT_FRAME_STEP)

@@ -120,8 +120,9 @@ def test_decoder_quality_measures_before_and_after_on_held_out_frames(built):
     """benchmarks.decoder_quality (what writes docs/results/s2d.json's decoder_quality): the refinements
     take the landmark residual of s2d and linear under 0.05 mm; rig keeps its residual; the markdown block
     replaces itself in docs/s2d.md."""
-    from benchmarks.decoder_quality import measure, section
     from facemotion_runtime.models import ModelBundle
+
+    from benchmarks.decoder_quality import measure, section
     from training.data.procedural import make_rig
     from training.data.recipes import recipes_for
     from training.data.synth.heldout import heldout_frames

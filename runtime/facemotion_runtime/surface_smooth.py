@@ -26,11 +26,10 @@ class MeshLaplacian:
     def __init__(self, faces: np.ndarray, num_vertices: int):
         f = np.asarray(faces, np.int64).reshape(-1, 3)
         n = int(num_vertices)
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        e = np.unique(np.sort(e, axis=1), axis=0)
-        e = e[e[:, 0] != e[:, 1]]
-        both = np.concatenate([e, e[:, ::-1]])
-        both = both[np.lexsort((both[:, 1], both[:, 0]))]
+        a, b = f.ravel(), np.roll(f, -1, axis=1).ravel()  # the three sides of every face
+        keys = np.unique(np.concatenate([a * n + b, b * n + a]))  # both directions, sorted by vertex, once each
+        both = np.stack([keys // n, keys % n], axis=1)
+        both = both[both[:, 0] != both[:, 1]]
         degree = np.bincount(both[:, 0], minlength=n)
         slot = np.arange(len(both)) - np.repeat(np.cumsum(degree) - degree, degree)
         self.num_vertices = n
