@@ -15,7 +15,10 @@ weights fade out over about ``length`` mm, and the correction is as smooth as th
 landmarks. :func:`choose_settings` picks ``length`` by the dense error of the ``s2d`` and ``linear``
 decoders after the correction on validation frames, then the number of smoothing steps of S2D-Dec
 (:class:`facemotion_runtime.surface_smooth.MeshLaplacian`): among the settings whose roughness is at most
-:data:`ROUGHNESS_LIMIT` times the truth's, the fewest steps within :data:`TOLERANCE` of the lowest error. :func:`write_landmark_fit` stores ``W`` as float16 (the
+:data:`ROUGHNESS_LIMIT` times the truth's, the fewest steps within :data:`TOLERANCE` of the lowest error.
+(The training frames carry the synthesiser's 0.05 mm vertex noise, which makes their truth rough: there
+the limit rarely binds and the error decides; ``benchmarks.decoder_quality`` measures the roughness
+against clean held-out truth.) :func:`write_landmark_fit` stores ``W`` as float16 (the
 landmark rows, 0 and 1, stay exact; ~1e-3 relative rounding elsewhere) with entries under :data:`DROP`
 zeroed (they compress away).
 """
