@@ -38,59 +38,116 @@ from .morph_glb import quantize_morph, write_morph_glb
 
 LAYOUTS = ("basis", "per_frame")
 DEFAULT_MAX_RANK = 256
-_BLOCK = 256  # frames folded into the incremental SVD at once, and read back per block
+_BLOCK = 256  # at most this many frames are folded into the incremental SVD at once
+_MIN_FOLD = 64  # ... and at least this many: a fold takes max(_MIN_FOLD, rank) rows, at most _BLOCK
+_READ = 64  # frames read back from the spool at once (the second pass)
+_COLUMNS = 8192  # columns per step of the basis update (temporaries of (rank + block) x _COLUMNS)
+_SUBTRACT = 16  # frames whose displacements are formed at once in add()
+_TARGETS = 8  # basis rows per step when the file's targets are formed
 
 
 class IncrementalBasis:
-    """Top right singular vectors of a matrix fed row block by row block (float64, rank <= ``max_rank``)."""
+    """Top right singular vectors of a matrix fed row block by row block (float64, rank <= ``max_rank``).
 
-    def __init__(self, dim: int, max_rank: int = DEFAULT_MAX_RANK, block: int = _BLOCK) -> None:
+    Memory (:attr:`nbytes`): the retained rows (at most ``max_rank`` x ``dim`` float64, updated in place
+    column block by column block), one pending block in ``dtype`` (the input's; the writer's rows are
+    float32) and temporaries of :data:`_COLUMNS` columns -- never a copy of either. A fold takes
+    ``max(_MIN_FOLD, rank)`` rows (at most ``block``): a low-rank sequence keeps a small pending block,
+    a high-rank one folds as many rows as it retains (the truncation to ``max_rank`` loses little).
+    """
+
+    def __init__(self, dim: int, max_rank: int = DEFAULT_MAX_RANK, block: int = _BLOCK,
+                 dtype=np.float64) -> None:
         self.dim, self.max_rank, self.block = dim, int(max_rank), int(block)
-        self.rows = np.zeros((0, dim))  # B = S V^T: rows orthogonal, norms the singular values
+        self._store = np.zeros((0, dim))  # capacity rows; the first ``_rank`` are B = S V^T
+        self._rank = 0
         self.s2 = np.zeros(0)
-        self._pending: list[np.ndarray] = []
+        self._dtype = dtype
+        self._pending = np.empty((min(self.block, _MIN_FOLD), dim), dtype)
         self._pending_rows = 0
         self.dropped = 0.0  # sum of the squared singular values truncated away
 
+    @property
+    def rows(self) -> np.ndarray:
+        """The retained rows ``B = S V^T`` (orthogonal, norms the singular values)."""
+        return self._store[:self._rank]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the basis's own buffers (the retained rows' storage and the pending block)."""
+        return self._store.nbytes + self._pending.nbytes
+
     def add(self, rows: np.ndarray) -> None:
-        self._pending.append(np.asarray(rows, dtype=np.float64).reshape(-1, self.dim))
-        self._pending_rows += len(self._pending[-1])
-        if self._pending_rows >= self.block:
-            self._fold()
+        rows = np.asarray(rows).reshape(-1, self.dim)
+        while len(rows):
+            n = min(len(rows), len(self._pending) - self._pending_rows)
+            self._pending[self._pending_rows:self._pending_rows + n] = rows[:n]
+            self._pending_rows += n
+            rows = rows[n:]
+            if self._pending_rows == len(self._pending):
+                self._fold()
+                fold = min(self.block, max(_MIN_FOLD, self._rank))
+                if fold > len(self._pending):  # the rank grew: fold more rows at once
+                    self._pending = np.empty((fold, self.dim), self._dtype)
+
+    def _columns(self):
+        return [slice(j, j + _COLUMNS) for j in range(0, self.dim, _COLUMNS)]
 
     def _fold(self) -> None:
-        if not self._pending:
+        if not self._pending_rows:
             return
-        c = np.concatenate(self._pending, 0)
-        self._pending, self._pending_rows = [], 0
-        bc = self.rows @ c.T
-        r = len(self.rows)
-        g = np.empty((r + len(c),) * 2)
+        c, b = self._pending[:self._pending_rows], self.rows
+        r, m = len(b), len(c)
+        bc, cc = np.zeros((r, m)), np.zeros((m, m))
+        for cols in self._columns():  # the Gram of [B; C], a column block at a time
+            cj = c[:, cols].astype(np.float64)
+            bc += b[:, cols] @ cj.T
+            cc += cj @ cj.T
+        g = np.empty((r + m,) * 2)
         g[:r, :r] = np.diag(self.s2)
         g[:r, r:], g[r:, :r] = bc, bc.T
-        g[r:, r:] = c @ c.T
+        g[r:, r:] = cc
         lam, q = np.linalg.eigh(g)
         lam, q = lam[::-1], q[:, ::-1]
         keep = int(np.count_nonzero(lam > max(lam[0], 0.0) * 1e-13))
         keep = min(keep, self.max_rank)
         self.dropped += float(np.clip(lam[keep:], 0, None).sum())
-        self.rows = q[:r, :keep].T @ self.rows + q[r:, :keep].T @ c
+        qb, qc = np.ascontiguousarray(q[:r, :keep].T), np.ascontiguousarray(q[r:, :keep].T)
+        # each column block of the new rows depends on the same columns only: update in place, with new
+        # storage of exactly ``keep`` rows only when the rank grows past the old
+        dst = self._store if keep <= len(self._store) else np.empty((keep, self.dim))
+        for cols in self._columns():
+            dst[:keep, cols] = qb @ b[:, cols] + qc @ c[:, cols].astype(np.float64)
+        self._store, self._rank = dst, keep
+        self._pending_rows = 0
         self.s2 = np.clip(lam[:keep], 0, None)
 
-    def basis(self) -> np.ndarray:
-        """Orthonormal rows ``V`` (r, dim), by decreasing singular value."""
+    def basis(self, dtype=np.float64) -> np.ndarray:
+        """Orthonormal rows ``V`` (r, dim), by decreasing singular value, as ``dtype``."""
         self._fold()
-        if not len(self.rows):
-            return np.zeros((0, self.dim))
+        if not self._rank:
+            return np.zeros((0, self.dim), dtype)
         # the rows are orthogonal by construction (to rounding): normalising them is enough, and the
         # writer measures the error of what it stores anyway
-        return self.rows / np.linalg.norm(self.rows, axis=1, keepdims=True).clip(1e-300)
+        rows = self.rows
+        return (rows / np.linalg.norm(rows, axis=1, keepdims=True).clip(1e-300)).astype(dtype, copy=False)
+
+    def release(self) -> None:
+        """Free the buffers (the basis is final)."""
+        self._store, self._rank, self._pending = np.zeros((0, self.dim)), 0, np.empty((0, self.dim))
 
 
-def _block_error(c: np.ndarray, w: np.ndarray, v: np.ndarray) -> float:
-    """Largest per-vertex error of ``c ~ w v`` (rows are frames of N x 3 coordinates)."""
-    r = c - w @ v if len(v) else c
-    return float(np.sqrt((r.reshape(len(r), -1, 3) ** 2).sum(-1).max())) if len(r) else 0.0
+def _block_error(c: np.ndarray, w: np.ndarray, v: np.ndarray, offset: np.ndarray | None = None) -> float:
+    """Largest per-vertex error of ``c + offset ~ w v`` (rows are frames of N x 3 coordinates); one
+    temporary of ``c``'s size."""
+    if not len(c):
+        return 0.0
+    r = w @ v  # (t, 3N); zeros for rank 0
+    r -= c
+    if offset is not None:
+        r -= offset
+    np.square(r, out=r)
+    return float(np.sqrt(r.reshape(len(r), -1, 3).sum(-1).max()))
 
 
 def _smallest_rank(c, w, v, lo: int, tol: float) -> int:
@@ -153,7 +210,8 @@ class CompactGlbWriter(ClosingWriter):
         self._svd: IncrementalBasis | None = None
 
     def _check(self, v: np.ndarray) -> np.ndarray:
-        v = np.asarray(v, dtype=np.float64)
+        v = np.asarray(v)
+        v = v if v.dtype in (np.float32, np.float64) else v.astype(np.float64)
         n = None if self.base is None else len(self.base)
         if v.ndim != 3 or v.shape[-1] != 3 or (n is not None and v.shape[1] != n):
             raise InputError(f"frames must have shape {'(t, N, 3)' if n is None else f'(t, {n}, 3)'}, got {v.shape}")
@@ -179,10 +237,12 @@ class CompactGlbWriter(ClosingWriter):
             return
         v = self._check(v)
         if self.base is None:
-            self.base = v[0].copy()
-        d = (v - self.base).reshape(len(v), -1).astype(np.float32)
+            self.base = v[0].astype(np.float64)
+        d = np.empty((len(v), 3 * len(self.base)), np.float32)
+        for i in range(0, len(v), _SUBTRACT):  # float64 differences of a few frames at a time
+            d[i:i + _SUBTRACT] = np.subtract(v[i:i + _SUBTRACT], self.base, dtype=np.float64).reshape(-1, d.shape[1])
         if self._svd is None:
-            self._svd = IncrementalBasis(d.shape[1], self.max_rank)
+            self._svd = IncrementalBasis(d.shape[1], self.max_rank, dtype=np.float32)
         self._spool.write(d)
         self._svd.add(d)
         self.labels.extend(labels)
@@ -222,7 +282,7 @@ class CompactGlbWriter(ClosingWriter):
     # -- the second pass ---------------------------------------------------------------------------
     def _blocks(self):
         """Spooled displacements (frame units, from the unquantized base) block by block."""
-        return self._spool.read_rows((3 * len(self.base),), "<f4", _BLOCK)
+        return self._spool.read_rows((3 * len(self.base),), "<f4", _READ)
 
     def _representation(self, v: np.ndarray, w: np.ndarray, k: int):
         """What the file stores at rank ``k``, and the same decoded in frame units for the error check.
@@ -235,43 +295,53 @@ class CompactGlbWriter(ClosingWriter):
         n = len(self.base)
         lo, hi = w[:, :k].min(0), w[:, :k].max(0)
         span = np.where(hi - lo > 0, hi - lo, 1.0).astype(np.float32)
-        base_m = (self.base.reshape(-1) + lo.astype(np.float64) @ v[:k].astype(np.float64)).reshape(n, 3) * scale
-        targets = (v[:k] * span[:, None]).reshape(k, n, 3) * np.float32(scale)
+        steps = [slice(j, min(j + _TARGETS, k)) for j in range(0, k, _TARGETS)]  # float64 temporaries of a few rows
+        shift = sum(lo[j].astype(np.float64) @ v[j].astype(np.float64) for j in steps)
+        base_m = (self.base.reshape(-1) + shift).reshape(n, 3) * scale
+        targets = v[:k] * span[:, None]
+        targets *= np.float32(scale)
+        targets = targets.reshape(k, n, 3)
         weights = ((w[:, :k] - lo) / span).astype(np.float32)
         rep = {"base": base_m, "targets": targets, "weights": weights, "rest": -lo / span, "quantized": None}
         if self.quantize:
             qm = quantize_morph(base_m, targets, weights)
             rep["quantized"] = qm
-            base_s, t_s, w_s = qm.base_metres(), qm.targets_metres(), qm.weights_decoded()
+            base_s, w_s = qm.base_metres(), qm.weights_decoded()
         else:
-            base_s, t_s, w_s = base_m.astype(np.float32), targets, weights
+            base_s, w_s = base_m.astype(np.float32), weights
         offset = (self.base - np.asarray(base_s, np.float64) / scale).reshape(-1).astype(np.float32)
-        stored_t = (np.asarray(t_s, np.float64) / scale).reshape(k, -1).astype(np.float32)
+        stored_t = np.empty((k, 3 * n), np.float32)  # what a reader decodes, in frame units
+        for j in steps:
+            t_s = qm.targets_metres(j.start, j.stop) if self.quantize else targets[j]
+            stored_t[j] = (np.asarray(t_s, np.float64) / scale).reshape(len(stored_t[j]), -1)
         return rep, offset, stored_t, np.asarray(w_s, np.float32)
 
     def _error(self, offset, stored_t, stored_w) -> float:
         """Largest per-vertex error over every frame (frame units) of the stored representation."""
-        return max(_block_error(c + offset, stored_w[i:i + len(c)], stored_t)
-                   for i, c in zip(range(0, len(stored_w), _BLOCK), self._blocks()))
+        return max(_block_error(c, stored_w[i:i + len(c)], stored_t, offset)
+                   for i, c in zip(range(0, len(stored_w), _READ), self._blocks()))
 
     def _write(self) -> Path:
         scale = UNIT_TO_METRES[self.units]
         n = len(self.base)
-        v = self._svd.basis().astype(np.float32)  # (r, 3N) orthonormal rows, frame units
+        v = self._svd.basis(np.float32)  # (r, 3N) orthonormal rows, frame units
+        self._svd.release()
         if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
             v = np.zeros((1, 3 * n), np.float32)
         w_all = np.concatenate([c @ v.T for c in self._blocks()], 0)
         rank = 0
-        for i, c in zip(range(0, len(w_all), _BLOCK), self._blocks()):  # bisect per block; the rank only grows
+        for i, c in zip(range(0, len(w_all), _READ), self._blocks()):  # bisect per block; the rank only grows
             rank = _smallest_rank(c, w_all[i:i + len(c)], v, rank, self.tolerance)
         rank = max(rank, 1)
         while True:  # check what the file will store, on every frame
+            rep = stored_t = None  # the previous rank's arrays go before the next rank's are formed
             rep, offset, stored_t, stored_w = self._representation(v, w_all, rank)
             err = self._error(offset, stored_t, stored_w)
             if err <= self.tolerance or rank >= len(v):
                 break
             rank = min(len(v), rank + max(1, rank // 64))  # rounding and quantization: a few more
         self.rank, self.max_error_mm = rank, err * scale * 1e3
+        del v, stored_t  # only the file's own arrays (rep) stay for the write
         normals = None if self.normals is None else vertex_normals(self.base * scale, self.faces)
         extras = {} if self.landmark_indices is None else {"landmark_indices": self.landmark_indices.tolist()}
         return write_morph_glb(
@@ -291,8 +361,8 @@ def write_compact_glb(sequence, path: str | os.PathLike, *, base: np.ndarray | N
     """Write a :class:`~facemotion_runtime.sequence.Sequence` as a compact ``.glb`` (see the module notes)."""
     with CompactGlbWriter(path, sequence.faces, base=base, fps=sequence.fps, units=sequence.units,
                           landmark_indices=sequence.landmark_indices, **kwargs) as w:
-        for i in range(0, sequence.num_frames, _BLOCK):
-            w.add(sequence.vertices[i:i + _BLOCK], sequence.labels[i:i + _BLOCK])
+        for i in range(0, sequence.num_frames, _READ):
+            w.add(sequence.vertices[i:i + _READ], sequence.labels[i:i + _READ])
     return Path(path)
 
 

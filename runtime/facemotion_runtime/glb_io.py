@@ -194,7 +194,7 @@ class AtomicSpool:
         self.size = 0
 
     def write(self, array: np.ndarray) -> None:
-        data = np.ascontiguousarray(array).tobytes()
+        data = memoryview(np.ascontiguousarray(array)).cast("B")  # no bytes copy of the block
         try:
             self.file.write(data)
         except OSError as exc:

@@ -40,6 +40,7 @@ from .glb_io import (
 
 QUANTIZATION_EXT = "KHR_mesh_quantization"
 _I16 = 32767.0
+_TARGET_BLOCK = 8  # targets quantized / decoded at once (bounds the float64 temporaries)
 
 
 def quantize_unit(x: np.ndarray) -> np.ndarray:
@@ -72,9 +73,10 @@ class QuantizedMorph:
     def base_metres(self) -> np.ndarray:
         return self.centre + self.scale * self._unit(self.base)
 
-    def targets_metres(self) -> np.ndarray:
-        """Decoded target deltas (metres): the frame is ``base + weights_decoded() @ targets_metres()``."""
-        return self.scale * self._unit(self.targets)
+    def targets_metres(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Decoded target deltas (metres) of targets ``start:stop`` (default all): the frame is
+        ``base + weights_decoded() @ targets_metres()``."""
+        return self.scale * self._unit(self.targets[start:stop])
 
     def weights_decoded(self) -> np.ndarray:
         return self._unit(self.weights) if self.weights.dtype == np.int16 else self.weights.astype(np.float64)
@@ -89,22 +91,26 @@ def quantize_morph(base: np.ndarray, targets: np.ndarray, weights: np.ndarray) -
     """
     base = np.asarray(base, dtype=np.float64)
     centre, scale = quantized_frame(base)
-    local = np.asarray(targets, dtype=np.float64) / scale
+    k = len(targets)
+    blocks = [slice(j, j + _TARGET_BLOCK) for j in range(0, k, _TARGET_BLOCK)]
+
+    def local(j: slice) -> np.ndarray:  # a block of targets in the node's frame, float64
+        return np.asarray(targets[j], dtype=np.float64) / scale
+
     w = np.asarray(weights, dtype=np.float64)
-    tau = np.abs(local).reshape(len(local), -1).max(1)
+    tau = np.empty(k)
+    for j in blocks:
+        tau[j] = np.abs(local(j)).reshape(len(tau[j]), -1).max(1)
     tau = np.where(tau > 0, tau, 1.0)
     m = np.abs(w).max(0)
     m = np.where(m > 0, m, 1.0)
     p = m * tau
-    if p.max() <= 1.0:
-        beta = np.sqrt(p)
-        factor = tau / beta
-        tq = quantize_unit(local / factor[:, None, None])
-        wq = quantize_unit(w * factor[None, :])
-    else:
-        factor = tau
-        tq = quantize_unit(local / tau[:, None, None])
-        wq = (w * tau[None, :]).astype(np.float32)
+    fits = p.max() <= 1.0
+    factor = tau / np.sqrt(p) if fits else tau
+    tq = np.empty(np.shape(targets), "<i2")
+    for j in blocks:  # a few targets at a time: float64 temporaries of one block, not of all K
+        tq[j] = quantize_unit(local(j) / factor[j, None, None])
+    wq = quantize_unit(w * factor[None, :]) if fits else (w * tau[None, :]).astype(np.float32)
     return QuantizedMorph(centre, scale, quantize_unit((base - centre) / scale), tq, wq, factor)
 
 

@@ -55,4 +55,4 @@ def landmark_track(motion: Motion | tuple[np.ndarray, np.ndarray], start: np.nda
 
 def displace(neutral: np.ndarray, displacement: np.ndarray) -> np.ndarray:
     """The face ``neutral + displacement``: ``(N, 3)`` plus ``(..., N, 3)``, float32 out."""
-    return (np.asarray(neutral, dtype=np.float32) + np.asarray(displacement, dtype=np.float32)).astype(np.float32)
+    return (np.asarray(neutral, dtype=np.float32) + np.asarray(displacement, dtype=np.float32)).astype(np.float32, copy=False)
