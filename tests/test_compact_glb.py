@@ -140,3 +140,43 @@ def test_dropped_writers_leave_no_temporary_files(tmp_path):
     del w, c
     gc.collect()
     assert os.listdir(tmp_path) == []
+
+
+def test_streaming_writer_memory_is_bounded_by_its_buffers_not_the_frames(tmp_path):
+    """The writer's traced allocations (tracemalloc: numpy reports its buffers) while 1,200 frames of a
+    10,800-float face stream in and the file is written stay within a few 64-frame blocks; the writer
+    before issue 13 peaked at ~1,300 frames' worth (256-frame float64 blocks and their copies)."""
+    import tracemalloc
+
+    seq = _low_rank_sequence(frames=1200, rank=6, n_side=60)
+    v = seq.vertices.astype(np.float32)
+    frame = v[0].nbytes
+    tracemalloc.start()
+    try:
+        w = CompactGlbWriter(tmp_path / "stream.glb", seq.faces, quantize=True, max_rank=32)
+        for i in range(0, len(v), 64):
+            w.add(v[i:i + 64])
+        adding = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        w.close()
+        closing = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert w.rank == 6 and w.max_error_mm <= 0.05
+    assert adding < 512 * frame, f"adding frames peaked at {adding / frame:.0f} frames' worth"
+    assert closing < 512 * frame, f"writing the file peaked at {closing / frame:.0f} frames' worth"
+    assert _max_error_mm(tmp_path / "stream.glb", seq) <= 0.05
+
+
+def test_incremental_basis_buffers_grow_with_the_rank_not_the_rows():
+    rng = np.random.default_rng(2)
+    dim, rank = 300, 12
+    a = (rng.normal(size=(2000, rank)) @ rng.normal(size=(rank, dim))).astype(np.float32)
+    basis = IncrementalBasis(dim, max_rank=64, dtype=np.float32)
+    for i in range(0, len(a), 50):
+        basis.add(a[i:i + 50])
+        # the retained rows (float64, exactly the rank so far) and one pending block of 64 float32 rows
+        assert basis.nbytes <= rank * dim * 8 + 64 * dim * 4
+    v = basis.basis()
+    assert v.shape == (rank, dim)
+    np.testing.assert_allclose(a - (a @ v.T) @ v, 0.0, atol=1e-3)

@@ -8,13 +8,17 @@ right singular vectors of ``D`` (K morph targets) and ``W`` (T x K) the weights 
 Bounded memory, two passes over a spool:
 
 1. :meth:`CompactGlbWriter.add` spools each chunk's displacements (float32) to a hidden temporary file
-   next to the output and folds them into an incremental SVD (Gram of the retained basis and the new
-   rows, an eigen-decomposition of at most ``(max_rank + block)`` squared, the basis truncated to
-   ``max_rank``): memory is ``O((max_rank + block) x 3N)`` whatever the sequence length.
+   next to the output and folds them into an incremental SVD (:class:`IncrementalBasis`: the Gram of the
+   retained rows and the new ones, an eigen-decomposition of at most ``(max_rank + block)`` squared, the
+   rows truncated to ``max_rank`` and updated in place a block of columns at a time): memory is the
+   retained rows (``rank x 3N`` float64), one pending block (``max(64, rank)`` frames, float32) and
+   temporaries of about a megabyte, whatever the sequence length -- no float64 copy of a frame block.
 2. :meth:`~CompactGlbWriter.close` reads the spool back block by block: it projects it on the basis
    (``W = D V^T``), forms what the file will store for every candidate rank (quantized, if asked), picks
    the rank by bisection per block (the feasible rank only grows), checks the chosen rank on every frame
-   again and writes the file (:mod:`facemotion_runtime.morph_glb`).
+   again and writes the file (:mod:`facemotion_runtime.morph_glb`). It holds the basis, the targets as
+   stored (float32 and int16) and 64-frame blocks of the spool; float64 work is done a few targets or
+   frames at a time.
 
 Every weight lies in [0, 1] (Blender clamps negative shape-key values): each target's weight range is
 mapped onto [0, 1], the base absorbs the offset and ``mesh.weights`` restores the neutral at rest.
@@ -41,7 +45,7 @@ DEFAULT_MAX_RANK = 256
 _BLOCK = 256  # at most this many frames are folded into the incremental SVD at once
 _MIN_FOLD = 64  # ... and at least this many: a fold takes max(_MIN_FOLD, rank) rows, at most _BLOCK
 _READ = 64  # frames read back from the spool at once (the second pass)
-_COLUMNS = 8192  # columns per step of the basis update (temporaries of (rank + block) x _COLUMNS)
+_STEP_BYTES = 1 << 20  # the basis update's temporaries: about this many bytes each (a block of columns)
 _SUBTRACT = 16  # frames whose displacements are formed at once in add()
 _TARGETS = 8  # basis rows per step when the file's targets are formed
 
@@ -51,7 +55,7 @@ class IncrementalBasis:
 
     Memory (:attr:`nbytes`): the retained rows (at most ``max_rank`` x ``dim`` float64, updated in place
     column block by column block), one pending block in ``dtype`` (the input's; the writer's rows are
-    float32) and temporaries of :data:`_COLUMNS` columns -- never a copy of either. A fold takes
+    float32) and temporaries of about :data:`_STEP_BYTES` each (a block of columns) -- never a copy of either. A fold takes
     ``max(_MIN_FOLD, rank)`` rows (at most ``block``): a low-rank sequence keeps a small pending block,
     a high-rank one folds as many rows as it retains (the truncation to ``max_rank`` loses little).
     """
@@ -90,8 +94,10 @@ class IncrementalBasis:
                 if fold > len(self._pending):  # the rank grew: fold more rows at once
                     self._pending = np.empty((fold, self.dim), self._dtype)
 
-    def _columns(self):
-        return [slice(j, j + _COLUMNS) for j in range(0, self.dim, _COLUMNS)]
+    def _columns(self, rows: int):
+        """Column blocks whose temporaries of ``rows`` float64 rows hold about :data:`_STEP_BYTES` each."""
+        step = max(256, _STEP_BYTES // (8 * max(rows, 1)))
+        return [slice(j, j + step) for j in range(0, self.dim, step)]
 
     def _fold(self) -> None:
         if not self._pending_rows:
@@ -99,7 +105,7 @@ class IncrementalBasis:
         c, b = self._pending[:self._pending_rows], self.rows
         r, m = len(b), len(c)
         bc, cc = np.zeros((r, m)), np.zeros((m, m))
-        for cols in self._columns():  # the Gram of [B; C], a column block at a time
+        for cols in self._columns(max(r, m)):  # the Gram of [B; C], a column block at a time
             cj = c[:, cols].astype(np.float64)
             bc += b[:, cols] @ cj.T
             cc += cj @ cj.T
@@ -116,7 +122,7 @@ class IncrementalBasis:
         # each column block of the new rows depends on the same columns only: update in place, with new
         # storage of exactly ``keep`` rows only when the rank grows past the old
         dst = self._store if keep <= len(self._store) else np.empty((keep, self.dim))
-        for cols in self._columns():
+        for cols in self._columns(max(r, m, keep)):
             dst[:keep, cols] = qb @ b[:, cols] + qc @ c[:, cols].astype(np.float64)
         self._store, self._rank = dst, keep
         self._pending_rows = 0
