@@ -80,3 +80,40 @@ def test_more_threads_do_not_burn_cpu(tmp_path_factory):
         cpu[t] = float(np.median(times))
     # the old per-session pools measured 2.4-3x; a loaded machine adds thread wake-ups to the new path (1.7x seen)
     assert cpu[2] < 2.0 * cpu[1], cpu
+
+
+def _kinds(tmp_path_factory):
+    import shutil
+
+    from _standins import add_arkit_kinds
+
+    src = cached_models(tmp_path_factory)
+    return add_arkit_kinds(shutil.copytree(src, tmp_path_factory.mktemp("kinds-threads") / "models"))
+
+
+def test_rig_kinds_follow_threads_and_are_bit_identical(tmp_path_factory):
+    """The linear and rig kinds evaluate the shapes on ``threads`` concurrent single-threaded onnxruntime
+    runs (numpy's BLAS pool would use every core whatever ``threads`` says)."""
+    models = _kinds(tmp_path_factory)
+    labels = ["neutral", "high_smile", "mouth_open", "neutral"]
+    for kind in ("linear", "rig"):
+        ref = FaceMotion.load(models, threads=1, decoder=kind).generate(labels, seed=3)
+        for t in (2, 3):
+            fm = FaceMotion.load(models, threads=t, decoder=kind)
+            assert fm.decoder.matmul.workers == t and _intra(fm.decoder.matmul.model) == 1
+            seq = fm.generate(labels, seed=3)
+            assert np.array_equal(seq.vertices, ref.vertices), (kind, t)
+            assert np.array_equal(seq.blendshapes, ref.blendshapes), (kind, t)
+
+
+def test_one_thread_means_one_cpu_for_the_rig_kinds(tmp_path_factory):
+    """``threads=1``: the process's CPU time stays at its wall time while the linear kind decodes (numpy's
+    matmul here ran on every core of a quiet machine, CPU ~2x wall on 2 cores)."""
+    fm = FaceMotion.load(_kinds(tmp_path_factory), threads=1, decoder="linear")
+    d = np.random.default_rng(0).normal(0, 2, (256, len(fm.landmark_indices), 3))
+    fm.decode(d)
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(10):
+        fm.decode(d)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    assert cpu <= 1.2 * wall + 0.01, (cpu, wall)

@@ -34,6 +34,7 @@ from .arkit_names import ARKIT_INDEX, ARKIT_NAMES
 from .arkit_rig import ArkitRig
 from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
+from .onnx_matmul import MatMulModel
 
 DECODER_KINDS = ("s2d", "linear", "rig")
 RIG_FILE = "rig.npz"
@@ -63,6 +64,16 @@ class Decoder:
         self.settings = dict(settings or {})
         self._landmark_solver: BoundedLeastSquares | None = None
         self._dense_solver: BoundedLeastSquares | None = None
+        #: the rig evaluation ``weights @ shapes`` (:class:`~.onnx_matmul.MatMulModel`: ``threads``
+        #: concurrent single-threaded runs); None: numpy (:meth:`ArkitRig.evaluate`)
+        self.matmul: MatMulModel | None = None
+
+    def evaluate(self, weights: np.ndarray) -> np.ndarray:
+        """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes."""
+        rig = self._need_rig()
+        if self.matmul is None:
+            return rig.evaluate(weights)
+        return self.matmul(weights).reshape(-1, rig.num_vertices, 3)
 
     # ------------------------------------------------------------------------------------- solvers
     def landmark_solver(self) -> BoundedLeastSquares:
@@ -160,9 +171,18 @@ class LinearDecoder(Decoder):
         return d.reshape(len(d), -1) @ self.map
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
-        return self.rig.evaluate(self.coefficients(landmark_displacement))
+        return self.evaluate(self.coefficients(landmark_displacement))
 
-    def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
+    def decode_frames(self, landmark_displacement: np.ndarray,
+                      chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The dense frames and their ARKit weights; the weights need only the coefficients, so their solve
+        runs on one of the ``threads`` while the others evaluate the shapes."""
+        if self.matmul is None:
+            return super().decode_frames(landmark_displacement, chunk)
+        weights = self.matmul.model.submit(lambda: self.blendshapes(landmark_displacement, None))
+        return self.decode(landmark_displacement, chunk), weights.result()
+
+    def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
         if self.settings.get("blendshapes", "dense") == "landmarks":
             return self.weights_from_landmarks(landmark_displacement)
         # the dense output is c @ D, so A^T b = c (D D_free^T): no pass over the vertices
@@ -179,12 +199,12 @@ class RigDecoder(Decoder):
     kind = "rig"
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
-        return self.rig.evaluate(self.weights_from_landmarks(landmark_displacement))
+        return self.evaluate(self.weights_from_landmarks(landmark_displacement))
 
     def decode_frames(self, landmark_displacement: np.ndarray,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         w = self.weights_from_landmarks(landmark_displacement)
-        return self.rig.evaluate(w), w
+        return self.evaluate(w), w
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
         return self.weights_from_landmarks(landmark_displacement)
@@ -221,6 +241,10 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK) -> 
     if rig is None:
         raise ModelError(f"the '{kind}' decoder needs {RIG_FILE}, which the manifest does not list; rebuild the models")
     if kind == "linear":
-        return LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
-                             landmarks, settings)
-    return RigDecoder(rig, landmarks, settings)
+        decoder = LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
+                                landmarks, settings)
+    else:
+        decoder = RigDecoder(rig, landmarks, settings)
+    # the shapes' product on onnxruntime, ``threads`` runs at once (numpy's BLAS pool ignores ``threads``)
+    decoder.matmul = MatMulModel(rig.flat, workers=bundle.threads, providers=bundle.decoder.providers)
+    return decoder

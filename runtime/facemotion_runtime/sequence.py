@@ -108,10 +108,16 @@ class Sequence:
 
 
 def collect(chunks: Iterable[Sequence], total: int) -> Sequence:
-    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy)."""
+    """One :class:`Sequence` of ``total`` frames from consecutive chunks, filled in place (one copy; none
+    when the first chunk holds them all)."""
     out, weights, labels, t, first = None, None, [], 0, None
     for c in chunks:
+        if first is None and c.num_frames == total:  # one chunk is the whole sequence: no copy, no re-check
+            first, t = c, total
+            continue
         if out is None:
+            if first is not None:
+                raise InputError(f"internal error: more than the {total} frames expected")
             first, out = c, np.empty((total, c.num_vertices, 3), dtype=np.float32)
             if c.blendshapes is not None:
                 weights = np.empty((total, c.blendshapes.shape[1]), dtype=np.float32)
@@ -122,6 +128,8 @@ def collect(chunks: Iterable[Sequence], total: int) -> Sequence:
         t += c.num_frames
     if first is None or t != total:
         raise InputError(f"internal error: {t} frames produced, {total} expected")
+    if out is None:
+        return first
     return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights)
 
 

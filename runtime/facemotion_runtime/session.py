@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import itertools
 import threading
-from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -42,6 +43,7 @@ from .threads import default_threads
 DEFAULT_PROVIDERS = ("CPUExecutionProvider",)
 MAX_THREADS = 1024
 FIX = "reinstall facemotion-runtime or rebuild the models"
+T = TypeVar("T")
 
 
 def check_threads(threads: int | None) -> int:
@@ -183,19 +185,29 @@ class OnnxModel:
     def run_chunks(self, name: str, x: np.ndarray, chunk: int) -> np.ndarray:
         """The first output of running input ``name`` on ``x`` in runs of ``chunk`` rows (axis 0), concatenated.
 
-        Up to :attr:`workers` runs are in flight at once (the caller's thread and a pool of the others);
-        each chunk's result does not depend on how many run beside it.
+        Up to :attr:`workers` runs are in flight at once (:meth:`run_tasks`); each chunk's result does
+        not depend on how many run beside it.
         """
         chunk = max(1, int(chunk))
         starts = range(0, len(x), chunk)
         out: list[np.ndarray | None] = [None] * len(starts)
-        counter = itertools.count()  # next() on it is atomic under the GIL: each chunk is taken once
+
+        def task(i: int) -> None:
+            out[i] = self.run(None, {name: x[starts[i]:starts[i] + chunk]})[0]
+
+        self.run_tasks(task, len(starts))
+        return out[0] if len(out) == 1 else np.concatenate(out)
+
+    def run_tasks(self, task: Callable[[int], None], count: int) -> None:
+        """``task(i)`` for ``i`` in ``range(count)``, up to :attr:`workers` at once: the caller's thread and
+        a pool of the others take the next index until none is left (each index is taken once)."""
+        counter = itertools.count()  # next() on it is atomic under the GIL
 
         def work() -> None:
-            while (i := next(counter)) < len(starts):
-                out[i] = self.run(None, {name: x[starts[i]:starts[i] + chunk]})[0]
+            while (i := next(counter)) < count:
+                task(i)
 
-        helpers = min(self.workers, len(starts)) - 1
+        helpers = min(self.workers, count) - 1
         if helpers > 0:
             _ = self.session  # created once, before the threads race for it
             futures = [self._executor().submit(work) for _ in range(helpers)]
@@ -206,7 +218,19 @@ class OnnxModel:
                     f.result()
         else:
             work()
-        return np.concatenate(out)
+
+    def submit(self, fn: Callable[[], T]) -> Future[T]:
+        """Run ``fn`` on this model's pool of ``workers - 1`` threads (inline with one worker), so other work
+        -- e.g. a solve beside the runs -- shares the ``workers`` budget; a worker that finds it busy leaves
+        the chunks of :meth:`run_chunks` to the others."""
+        if self.workers <= 1:
+            done: Future[T] = Future()
+            try:
+                done.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - re-raised by result()
+                done.set_exception(exc)
+            return done
+        return self._executor().submit(fn)
 
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:

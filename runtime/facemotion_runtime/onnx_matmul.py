@@ -1,0 +1,114 @@
+"""The rig evaluation ``weights @ shapes`` as onnxruntime runs: an in-memory ONNX ``MatMul``, no onnx package.
+
+numpy's ``(T, 52) @ (52, 3N)`` goes to the BLAS library's own thread pool, which a process shares and
+which ``FaceMotion.load(threads=N)`` does not govern (with one requested thread it still used every
+core, and its workers spin after each call); for this shape it also ran several times slower than
+onnxruntime's MLAS kernel. :class:`MatMulModel` builds a one-node model ``y = x @ W`` whose ``W`` is a graph
+*input* (fed from a block of the matrix at each run: onnxruntime reads it in place, nothing is kept
+pre-packed) and runs it on ``workers`` concurrent single-threaded runs, one per block of columns
+(:meth:`~facemotion_runtime.session.OnnxModel.run_tasks`, as the S2D decoder's frame chunks); the
+blocks do not depend on the thread count, so neither does the output.
+
+:func:`matmul_model_bytes` writes the protobuf wire format of ``ModelProto`` by hand (field numbers of
+``onnx/onnx.proto``, IR version 8, opset 17); the test suite checks the bytes with the onnx package.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .session import OnnxModel
+
+_LEN, _VARINT = 2, 0
+_FLOAT = 1  # TensorProto.FLOAT
+IR_VERSION, OPSET = 8, 17
+BLOCK_BYTES = 1 << 20  # about this much of the matrix per run (52 x 5,041 float32 columns)
+
+
+def _key(field: int, wire: int) -> bytes:
+    return _uvarint(field << 3 | wire)
+
+
+def _uvarint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _bytes(field: int, payload: bytes) -> bytes:
+    return _key(field, _LEN) + _uvarint(len(payload)) + payload
+
+
+def _str(field: int, text: str) -> bytes:
+    return _bytes(field, text.encode())
+
+
+def _int(field: int, value: int) -> bytes:
+    return _key(field, _VARINT) + _uvarint(value)
+
+
+def _value_info(name: str, dims: list[int | str]) -> bytes:
+    """ValueInfoProto: name, TypeProto.tensor_type {elem_type FLOAT, shape {dim value | param}}."""
+    shape = b"".join(_bytes(1, _int(1, d) if isinstance(d, int) else _str(2, d)) for d in dims)
+    tensor = _int(1, _FLOAT) + _bytes(2, shape)
+    return _str(1, name) + _bytes(2, _bytes(1, tensor))
+
+
+def matmul_model_bytes(rows: int) -> bytes:
+    """An ONNX model ``y = MatMul(x, W)``: inputs ``x`` (batch, rows) and ``W`` (rows, cols) float32."""
+    node = _str(1, "x") + _str(1, "W") + _str(2, "y") + _str(3, "rig_matmul") + _str(4, "MatMul")
+    graph = (_bytes(1, node) + _str(2, "rig_evaluation")
+             + _bytes(11, _value_info("x", ["batch", rows])) + _bytes(11, _value_info("W", [rows, "cols"]))
+             + _bytes(12, _value_info("y", ["batch", "cols"])))
+    opset = _str(1, "") + _int(2, OPSET)
+    return _int(1, IR_VERSION) + _str(2, "facemotion-runtime") + _bytes(7, graph) + _bytes(8, opset)
+
+
+class _BytesModel(OnnxModel):
+    """An :class:`OnnxModel` of bytes built in memory (nothing read from disk, no manifest entry)."""
+
+    def __init__(self, data: bytes, name: str, workers: int, providers=None):
+        super().__init__(name, providers, 1, workers=workers)
+        self._data = data
+
+    def _read(self) -> bytes:
+        return self._data
+
+
+class MatMulModel:
+    """``x @ matrix`` (float32) by onnxruntime: one run per block of the matrix's columns, ``workers`` at once.
+
+    The columns are cut into fixed blocks of about :data:`BLOCK_BYTES` of the matrix (contiguous copies,
+    made once), independent of ``workers``: every run takes all rows of ``x`` and one block, so each
+    output value comes from the same kernel call whatever the thread count (bit-identical), and the
+    matrix is packed for the kernel once per call in all, not once per frame chunk.
+    """
+
+    def __init__(self, matrix: np.ndarray, workers: int = 1, providers=None, name: str = "rig_matmul.onnx"):
+        matrix = np.asarray(matrix, dtype=np.float32)
+        rows, cols = matrix.shape
+        step = max(64, BLOCK_BYTES // (4 * max(rows, 1)))
+        self.columns = [slice(j, min(j + step, cols)) for j in range(0, cols, step)]
+        self.blocks = [np.ascontiguousarray(matrix[:, c]) for c in self.columns]
+        self.shape = (rows, cols)
+        self.model = _BytesModel(matmul_model_bytes(rows), name, workers, providers)
+
+    @property
+    def workers(self) -> int:
+        return self.model.workers
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``x`` (T, rows) @ the matrix -> (T, cols) float32."""
+        x = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float32)
+        out = np.empty((len(x), self.shape[1]), np.float32)
+        if not len(x):
+            return out
+
+        def task(i: int) -> None:
+            out[:, self.columns[i]] = self.model.run(None, {"x": x, "W": self.blocks[i]})[0]
+
+        self.model.run_tasks(task, len(self.blocks))
+        return out
