@@ -12,7 +12,8 @@ builds the whole :class:`Sequence` (``generate``), ``stream`` writes a ``.glb`` 
 ``transition`` times ``generate`` of one 30-frame transition in a process of its own (no other session's
 spinning workers beside it): wall and CPU ms per call (medians), with an untimed pause between calls longer
 than onnxruntime's spin time; ``--legacy-pools`` gives both sessions ``threads`` intra-op threads and
-decodes the chunks one after the other (the runtime before issue 13), for the side-by-side comparison.
+decodes the chunks one after the other, and the linear / rig kinds evaluate their shapes with numpy (the
+runtime before issue 13), for the side-by-side comparison.
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
         b = fm.bundle
         b.generator = OnnxModel(b.generator.path, None, threads, None)
         b.decoder = OnnxModel(b.decoder.path, None, threads, None, workers=1)
+        if fm.decoder.kind == "s2d":
+            fm.decoder.model = b.decoder  # the decoder object holds the session it was opened with
+        else:
+            fm.decoder.matmul = None  # the linear / rig kinds' shapes product on numpy's BLAS, as before
     labels = fm.labels[:2]
     for _ in range(2):
         fm.generate(labels, seed=0)

@@ -26,6 +26,14 @@ def decoder_kinds(models: Path) -> list[str]:
     return sorted(spec.get("kinds") or [])
 
 
+def default_kind(models: Path) -> str:
+    """The decoder kind a models folder uses by default (``s2d`` for one-decoder bundles)."""
+    import json
+
+    spec = json.loads((models / "manifest.json").read_text()).get("decoders") or {}
+    return str(spec.get("default", "s2d"))
+
+
 def kind_transitions(models: Path, thread_counts: list[int], repeats: int) -> dict:
     """``{kind: {threads: child result}}`` for every decoder kind the bundle declares."""
     return {k: {str(t): transition_child(models, t, repeats, decoder=k) for t in thread_counts}

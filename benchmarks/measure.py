@@ -19,9 +19,13 @@ from .flops import decoder_flops_per_frame
 from .pipeline import ApiTransition, OrtTransition, TorchTransition
 from .timing import threads as thread_limit
 
+PAUSE_S = 0.04  # untimed, before each timed call: longer than onnxruntime's spin time (a few ms)
 
-def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 2) -> dict[str, dict]:
-    """Median/p10/p90 ms of each function, called in turn (a, b, c, a, b, c, ...) so load drifts hit all alike."""
+
+def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 2,
+                   pause_s: float = PAUSE_S) -> dict[str, dict]:
+    """Median/p10/p90 ms (and CPU ms) of each function, called in turn (a, b, c, a, b, c, ...) so load drifts
+    hit all alike; an untimed pause before each call lets the previous one's spinning workers go idle."""
     for _ in range(warmup):
         for fn in fns.values():
             fn()
@@ -29,6 +33,7 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
     cpu: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
+            time.sleep(pause_s)
             c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times[k].append((time.perf_counter() - t0) * 1e3)

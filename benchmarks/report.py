@@ -206,13 +206,20 @@ def _analysis(r: dict) -> list[str]:
              ", ".join(f"{k} {_f(v, 2)} s" for k, v in imp.items()) + " (trimesh is only needed for user meshes).")
     rbc = r.get("rss_by_chunk") or []
     if rbc:
-        L.append(f"- **Peak RSS** ({_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames in memory, "
-                 "goal < 200 MB): the decoder's intermediate tensors grow with the frames per decoder run "
-                 "(onnxruntime keeps its arena at the peak). `generate_to` with decode chunk " +
+        st = r.get("peak_rss_stream_3000_mb")
+        L.append(f"- **Peak RSS**: {_f(r['peak_rss_mb'])} MB for {r.get('peak_rss_frames', '~600')} frames held in "
+                 "memory (`generate`; the Sequence itself is frames x vertices x 12 bytes), "
+                 + (f"{_f(st)} MB streaming {r['rss_stream_3000']['frames']:,} frames to a `.glb` (goal < 200 MB); "
+                    if st is not None else "") +
+                 "`generate_to(.glb)` with decode chunk " +
                  ", ".join(f"{x['chunk']}: {_f(x['maxrss_mb'])} MB" for x in rbc) +
-                 f" ({rbc[0]['frames']} frames; the API decodes {r.get('api_decode_chunk', 'n/a')} frames per run). "
-                 "Small decoder runs bound memory; the `.glb` writer spools to disk, so streaming output is flat "
-                 "in length.")
+                 f" ({rbc[0]['frames']} frames). The streaming peak was the compact `.glb` writer's own buffers "
+                 "(measured with tracemalloc and RSS sampling: 256-frame float64 blocks folded into the incremental "
+                 "SVD plus their concatenated copy and the update's temporaries, ~140 MB; then the second pass's "
+                 "256-frame read-back blocks and full-rank float64 copies of the targets while quantizing). The "
+                 "writer now folds float32 blocks of max(64, rank) frames, updates the basis in place a block of "
+                 "columns at a time, reads 64 frames at a time and quantizes a few targets at a time "
+                 "(`tests/test_compact_glb.py` bounds its traced peak); the same files and errors as before.")
     cs = r.get("chunk_sweep", {})
     if cs:
         best = {k: min(v, key=lambda x: x["median_ms"]) for k, v in cs.items()}
@@ -233,7 +240,8 @@ def _analysis(r: dict) -> list[str]:
                     f"{best['fused_graph']['chunk']}")
         L.append(txt + ".")
     sp = g["speedup_vs_torch"]
-    L.append(f"- **Speed-up vs torch eager** ({_f(sp['value'], 2)}x with the shipped file, goal >= "
+    L.append(f"- **Speed-up vs torch eager** ({_f(sp['value'], 2)}x: one 30-frame decode, torch eager against the "
+             "shipped decoder file on the same S2D-Dec architecture, 1 thread, goal >= "
              f"{sp['goal']:.0f}x): torch's eager gather (`index_select`) and matmuls run the same memory-bound "
              "kernels; the gain comes from the graph (FastS2D, the fused graph: see the speed references) and "
              "the decode chunk above, which torch eager at batch 30 does not use.")

@@ -8,6 +8,15 @@ def _f(x, nd: int = 1) -> str:
     return "n/a" if x is None else f"{x:,.{nd}f}"
 
 
+def _blocks(r: dict) -> int:
+    """Column blocks of the bundled face's shapes product (:class:`facemotion_runtime.onnx_matmul.MatMulModel`)."""
+    from facemotion_runtime.onnx_matmul import BLOCK_BYTES
+
+    cols = 3 * r["faces"][0]["vertices"]
+    step = max(64, BLOCK_BYTES // (4 * 52))
+    return -(-cols // step)
+
+
 def threads_section(r: dict) -> list[str]:
     cpus = r["default_threads"]
     L = ["## Threads", "",
@@ -31,19 +40,29 @@ def threads_section(r: dict) -> list[str]:
               f"{face}/{g}: " + ", ".join(f"{t}: {_f(v, 2)}x" for t, v in rows.items())
               for face, graphs in sp.items() for g, rows in graphs.items()) + ".", "",
           "**What the defaults do, and why.** `FaceMotion.load(threads=N)` (default: the CPUs this process may "
-          "use) sets how many decoder runs go at once: frames are decoded in chunks of "
-          f"{r.get('api_decode_chunk', 4)}, up to N chunks at the same time, each on a single-threaded onnxruntime "
-          "session (the runs release the GIL); the generator's one short run per call uses the caller's thread. "
+          "use) is how many CPU threads a call computes on. With the `s2d` kind, frames are decoded in chunks of "
+          f"{r.get('api_decode_chunk', 4)} (or the run size the decoder's export recorded), up to N chunks at the "
+          "same time, each on a single-threaded onnxruntime session (the runs release the GIL). With the `linear` "
+          "and `rig` kinds (the bundled default is "
+          f"`{r.get('default_decoder_kind', 'n/a')}`) the costly step is the product of the frames' 52 "
+          "weights with the face's shapes: it runs as a one-node onnxruntime `MatMul` "
+          "(`facemotion_runtime.onnx_matmul`), one run per fixed block of the shapes' columns, N at a time, and "
+          "the blendshape solve runs on one of the N threads beside it. numpy's matmul did this before: its BLAS "
+          "pool used every core whatever N said (CPU ~2x the wall time at `threads=1`) and, for this shape, "
+          "ran several times slower. The generator's one short run per call uses the caller's thread. "
           "No session owns an intra-op pool, so no worker spins after a run and steals the core the next stage "
           "needs (the `legacy_pools` rows: with an intra-op pool in each session the CPU time grows by the "
-          "spinning, and the wall time with it where the cores are shared). A chunk's result does not depend on "
-          "how many run beside it, so the output is bit-identical for every thread count "
+          "spinning, and the wall time with it where the cores are shared). A chunk's or block's result does not "
+          "depend on how many run beside it, so the output is bit-identical for every thread count "
           "(`tests/test_runtime_threads.py`). On a 16-core machine the defaults give 16 workers: a 30-frame "
-          "transition has only 8 chunks of 4, so at most 8 cores work on it (the rest stay idle, they do not "
-          "spin), and a long sequence's 64-frame output chunks (16 decoder runs each) use all 16. Intra-op "
-          "threads would not do better there: the decoder's kernels are tens of microseconds long (see the "
-          "profile below), so 16 threads per kernel mostly synchronise; concurrency over chunks, or over "
-          "requests (one `FaceMotion` serves several threads), is what scales.", ""]
+          f"transition has 8 decoder chunks of 4 (`s2d`) or {_blocks(r)} column blocks (`linear`, `rig`, bundled face), so at "
+          "most 8 cores work on one transition (the rest stay idle, they do not spin), and a long sequence's "
+          "64-frame output chunks (16 decoder runs each) use all 16 with `s2d`. Intra-op threads would not do "
+          "better there: the decoder's kernels are tens of microseconds long (see the profile below), so 16 "
+          "threads per kernel mostly synchronise, and the serial part of a call (the generator, the SRVF "
+          "composition, the blendshape solve) bounds what any split of one transition can gain; "
+          "concurrency over requests (one `FaceMotion` serves several threads; each call's runs share the "
+          "process's cores) is what scales to 16.", ""]
     return L
 
 

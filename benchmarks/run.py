@@ -24,7 +24,7 @@ from .peers import decode_peers, torch_compile
 from .sgemm_peak import sgemm_gflops
 
 GOALS = {"transition_ms_1_thread": 15.0, "transition_ms_default": 10.0, "ict_transition_ms_1_thread": 50.0,
-         "threads_speedup": 1.5, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
+         "threads_speedup": 1.5, "no_thread_count_slower_than_1": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
          "peak_rss_stream_3000_mb": 200.0, "wheel_mb": 20.0, "rss_growth_mb_stream": 10.0}
 
 
@@ -43,7 +43,10 @@ def _goals(r: dict) -> dict:
         check("ict_transition_ms_1_thread", by_face["ict"]["1"], by_face["ict"]["1"] <= GOALS["ict_transition_ms_1_thread"])
     sp = r["threads_speedup"]
     check("threads_speedup", sp, sp >= GOALS["threads_speedup"])
-    s = r["speedup_vs_torch"]["1"]
+    worst = r["threads_speedup_worst"]  # the slowest thread count 1..CPUs against 1 thread (1.0: none slower)
+    check("no_thread_count_slower_than_1", worst, worst >= GOALS["no_thread_count_slower_than_1"])
+    # like for like: torch eager and our onnxruntime decoder file on the same S2D-Dec architecture, 1 thread
+    s = r["speedup_vs_torch_same_decoder"]
     check("speedup_vs_torch", s, s >= GOALS["speedup_vs_torch"])
     st = r.get("peak_rss_stream_3000_mb")
     if st is not None:
@@ -69,11 +72,12 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     from facemotion_runtime.threads import default_threads
 
     from .flops import decoder_flops_per_frame
-    from .isolated import decoder_kinds, isolated_transitions, kind_transitions, speedups
+    from .isolated import decoder_kinds, default_kind, isolated_transitions, kind_transitions, speedups
 
     cpus = default_threads()
     counts = [1] if quick else list(range(1, cpus + 1))
-    out: dict = {"isolated": {}, "peers": {}, "floors": {}, "default_threads": cpus}
+    out: dict = {"isolated": {}, "peers": {}, "floors": {}, "default_threads": cpus,
+                 "default_decoder_kind": default_kind(main.models_dir)}
     seen: dict = {}
     for role, st in roles.items():
         name = st.face.name
@@ -122,6 +126,8 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     out["threads_speedup_by_graph"] = {k: speedups(v) for k, v in out["isolated"].items()}
     ship = out["isolated"][main.face.name]["shipped"]
     out["threads_speedup"] = ship["1"]["median_ms"] / ship[str(max(counts))]["median_ms"]
+    out["threads_speedup_worst"] = min(ship["1"]["median_ms"] / ship[str(t)]["median_ms"] for t in counts)
+    out["speedup_vs_torch_same_decoder"] = out["peers"][main.face.name]["torch_eager_over_shipped_graph"]
     out["bandwidth_floor_fraction"] = {g: v["bandwidth_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
     out["sgemm_floor_fraction"] = {g: v["sgemm_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
     return out
@@ -244,7 +250,7 @@ def main(argv: list[str] | None = None) -> None:
         docs = REPO / "docs" if args.out is None else out
         write_report(res, docs / "performance.md", docs / "img")
     print(json.dumps({k: res[k] for k in ("transition_ms", "transition_ms_by_face", "threads_speedup", "torch_eager_ms",
-                                           "speedup_vs_torch", "bandwidth_floor_fraction", "sgemm_peak_gflops",
+                                           "speedup_vs_torch", "speedup_vs_torch_same_decoder", "bandwidth_floor_fraction", "sgemm_peak_gflops",
                                            "cold_start_s", "peak_rss_mb", "wheel_mb")}, indent=1))
     print(f"results: {out / 'performance.json'} ({res['elapsed_s']:.0f} s)")
 
