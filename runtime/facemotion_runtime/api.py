@@ -36,7 +36,7 @@ from .label_names import resolve_label
 from .limits import check_fps, check_frames, check_memory, check_total
 from .mesh_io import MAX_COORDINATE, Mesh, check_topology, check_vertices, read_mesh
 from .models import DECODER_FILE, ModelBundle
-from .motion import Motion, displace, encode_motion, landmark_track
+from .motion import Motion, encode_motion, landmark_track
 from .normalise import normalise
 from .sequence import Sequence, collect, concat
 from .units import unit_scale
@@ -201,8 +201,7 @@ class FaceMotion:
         _, faces, out_lm = output_topology(neutral)
         for i in range(0, len(track), chunk):
             ld = (track[i:i + chunk] - lm).astype(np.float32)
-            d, weights = self.decoder.decode_frames(ld, self.decode_chunk)
-            v = displace(neutral.vertices, d)
+            v, weights = self.decoder.decode_onto(neutral.vertices, ld, self.decode_chunk)
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
                            blendshapes=weights)

@@ -34,6 +34,7 @@ from .arkit_names import ARKIT_INDEX, ARKIT_NAMES
 from .arkit_rig import ArkitRig
 from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
+from .motion import displace
 from .onnx_matmul import MatMulModel
 
 DECODER_KINDS = ("s2d", "linear", "rig")
@@ -68,12 +69,15 @@ class Decoder:
         #: concurrent single-threaded runs); None: numpy (:meth:`ArkitRig.evaluate`)
         self.matmul: MatMulModel | None = None
 
-    def evaluate(self, weights: np.ndarray) -> np.ndarray:
-        """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes."""
+    def evaluate(self, weights: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes;
+        with ``base`` (N, 3), the frames ``base + displacements`` (:func:`~.motion.displace`) instead."""
         rig = self._need_rig()
         if self.matmul is None:
-            return rig.evaluate(weights)
-        return self.matmul(weights).reshape(-1, rig.num_vertices, 3)
+            d = rig.evaluate(weights)
+            return d if base is None else displace(base, d)
+        offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
+        return self.matmul(weights, offset).reshape(-1, rig.num_vertices, 3)
 
     # ------------------------------------------------------------------------------------- solvers
     def landmark_solver(self) -> BoundedLeastSquares:
@@ -115,6 +119,13 @@ class Decoder:
         """(dense (T, N, 3), ARKit weights (T, 52) or None) of landmark displacements (T, 68, 3)."""
         dense = self.decode(landmark_displacement, chunk)
         return dense, self.blendshapes(landmark_displacement, dense)
+
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(frames ``base + dense`` (T, N, 3) float32, ARKit weights or None): :meth:`decode_frames` played
+        on the neutral ``base`` (N, 3)."""
+        dense, weights = self.decode_frames(landmark_displacement, chunk)
+        return displace(base, dense), weights
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray | None:
         """ARKit weights (T, 52) float32 in [0, 1] of frames already decoded to ``dense`` (None: no rig)."""
@@ -177,10 +188,18 @@ class LinearDecoder(Decoder):
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The dense frames and their ARKit weights; the weights need only the coefficients, so their solve
         runs on one of the ``threads`` while the others evaluate the shapes."""
+        return self._beside(landmark_displacement, None)
+
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        return self._beside(landmark_displacement, base)  # the base is added by the product's workers
+
+    def _beside(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         if self.matmul is None:
-            return super().decode_frames(landmark_displacement, chunk)
+            return self.evaluate(self.coefficients(landmark_displacement), base), \
+                self.blendshapes(landmark_displacement, None)
         weights = self.matmul.model.submit(lambda: self.blendshapes(landmark_displacement, None))
-        return self.decode(landmark_displacement, chunk), weights.result()
+        return self.evaluate(self.coefficients(landmark_displacement), base), weights.result()
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
         if self.settings.get("blendshapes", "dense") == "landmarks":
@@ -205,6 +224,11 @@ class RigDecoder(Decoder):
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         w = self.weights_from_landmarks(landmark_displacement)
         return self.evaluate(w), w
+
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        w = self.weights_from_landmarks(landmark_displacement)
+        return self.evaluate(w, base), w
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
         return self.weights_from_landmarks(landmark_displacement)

@@ -100,15 +100,20 @@ class MatMulModel:
     def workers(self) -> int:
         return self.model.workers
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """``x`` (T, rows) @ the matrix -> (T, cols) float32."""
+    def __call__(self, x: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """``x`` (T, rows) @ the matrix (+ ``offset`` (cols,), added in float32 by the same worker) -> (T, cols)
+        float32."""
         x = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float32)
         out = np.empty((len(x), self.shape[1]), np.float32)
         if not len(x):
             return out
+        add = None if offset is None else np.asarray(offset, dtype=np.float32).reshape(-1)
 
         def task(i: int) -> None:
-            out[:, self.columns[i]] = self.model.run(None, {"x": x, "W": self.blocks[i]})[0]
+            cols = self.columns[i]
+            out[:, cols] = self.model.run(None, {"x": x, "W": self.blocks[i]})[0]
+            if add is not None:
+                out[:, cols] += add[cols]
 
         self.model.run_tasks(task, len(self.blocks))
         return out
