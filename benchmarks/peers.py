@@ -7,7 +7,8 @@
   of it (inductor, CPU) where this machine can compile it -- tried in a child process with a time limit,
   its error recorded where it cannot;
 * the cheap decoders an expression rig would use instead: a **linear decoder** (204 landmark coordinates ->
-  3N, one float32 GEMM) and a **52-blendshape rig evaluation** (52 weights -> 3N, a GEMM + the neutral).
+  3N, one float32 GEMM) and a **52-blendshape rig evaluation** (52 weights -> 3N, a GEMM + the neutral), with
+  numpy and as the runtime's ``linear`` / ``rig`` kinds run it (:class:`facemotion_runtime.onnx_matmul.MatMulModel`).
 Each is the median of interleaved calls (:func:`benchmarks.measure.interleaved_ms`).
 """
 
@@ -104,6 +105,10 @@ def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> di
     fns["torch_eager"] = eager
     fns["linear_decoder"] = lambda: x.reshape(FRAMES, -1) @ lin
     fns["rig_52_blendshapes"] = lambda: weights @ blend + neutral
+    from facemotion_runtime.onnx_matmul import MatMulModel
+
+    product = MatMulModel(blend, workers=1)  # how the runtime's linear / rig kinds evaluate their shapes
+    fns["rig_52_blendshapes_runtime"] = lambda: product(weights, neutral)
     with thread_limit(1):
         res = interleaved_ms(fns, repeats)
     out = {k: v["median_ms"] for k, v in res.items()}

@@ -109,14 +109,16 @@ def peers_section(r: dict) -> list[str]:
          "module's weights, its plain export (the reference graph), FastS2D and the fused graph on onnxruntime "
          "(runs of the API's chunk), torch eager on the same weights (30 frames in one call), "
          "and what an expression rig would cost instead: a linear decoder (204 -> 3N GEMM) and a 52-blendshape "
-         "rig evaluation (weights x blendshapes + neutral).", "",
+         "rig evaluation (weights x blendshapes + neutral) with numpy, and the same as the runtime's `linear` / "
+         "`rig` kinds run it (`onnx_matmul`, 1 thread).", "",
          "| face | onnx shipped file | onnx plain | onnx FastS2D | onnx fused | torch eager | torch eager / fused | "
-         "linear decoder | 52-blendshape rig |", "|---|---|---|---|---|---|---|---|---|"]
+         "linear decoder | 52-blendshape rig | 52-blendshape rig (runtime) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for face, p in r["peers"].items():
         L.append(f"| {face} | {_f(p['onnx_shipped_graph'], 2)} | {_f(p.get('onnx_plain_graph'), 2)} | "
                  f"{_f(p.get('onnx_fast_graph'), 2)} | {_f(p.get('onnx_fused_graph'), 2)} | "
                  f"{_f(p['torch_eager'], 2)} | {_f(p.get('torch_eager_over_fused_graph'), 2)}x | "
-                 f"{_f(p['linear_decoder'], 2)} | {_f(p['rig_52_blendshapes'], 2)} |")
+                 f"{_f(p['linear_decoder'], 2)} | {_f(p['rig_52_blendshapes'], 2)} | "
+                 f"{_f(p.get('rig_52_blendshapes_runtime'), 2)} |")
     tc = r.get("torch_compile")
     if tc:
         L += ["", ("`torch.compile` (inductor, CPU, 1 thread, bundled decoder, 30 frames in one call): works on this "
