@@ -42,6 +42,8 @@ from .arkit_rig import ArkitRig
 from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
 from .landmark_fit import LandmarkFit, load_landmark_fit
+from .motion import displace
+from .onnx_matmul import MatMulModel
 from .surface_smooth import MeshLaplacian
 
 DECODER_KINDS = ("s2d", "linear", "rig")
@@ -75,6 +77,19 @@ class Decoder:
         self.landmark_fit, self.laplacian = landmark_fit, laplacian
         self._landmark_solver: BoundedLeastSquares | None = None
         self._dense_solver: BoundedLeastSquares | None = None
+        #: the rig evaluation ``weights @ shapes`` (:class:`~.onnx_matmul.MatMulModel`: ``threads``
+        #: concurrent single-threaded runs); None: numpy (:meth:`ArkitRig.evaluate`)
+        self.matmul: MatMulModel | None = None
+
+    def evaluate(self, weights: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes;
+        with ``base`` (N, 3), the frames ``base + displacements`` (:func:`~.motion.displace`) instead."""
+        rig = self._need_rig()
+        if self.matmul is None:
+            d = rig.evaluate(weights)
+            return d if base is None else displace(base, d)
+        offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
+        return self.matmul(weights, offset).reshape(-1, rig.num_vertices, 3)
 
     def refine(self, dense: np.ndarray, landmark_displacement: np.ndarray) -> np.ndarray:
         """The fixed steps after the decode: smoothing (``settings["smooth"]``, with a :attr:`laplacian`),
@@ -127,6 +142,13 @@ class Decoder:
         dense = self.decode(landmark_displacement, chunk)
         return dense, self.blendshapes(landmark_displacement, dense)
 
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(frames ``base + dense`` (T, N, 3) float32, ARKit weights or None): :meth:`decode_frames` played
+        on the neutral ``base`` (N, 3)."""
+        dense, weights = self.decode_frames(landmark_displacement, chunk)
+        return displace(base, dense), weights
+
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray | None:
         """ARKit weights (T, 52) float32 in [0, 1] of frames already decoded to ``dense`` (None: no rig)."""
         if self.rig is None:
@@ -178,15 +200,50 @@ class LinearDecoder(Decoder):
             raise ModelError(f"{LINEAR_FILE}: map must be ({3 * len(self.landmarks)}, 52), got {self.map.shape}")
         self._gram_full: np.ndarray | None = None
         self._gram_fit: np.ndarray | None = None
+        #: with a landmark fit: ``W x`` on onnxruntime (the (68, N) spread weights; set by :func:`open_decoder`)
+        self.spread: MatMulModel | None = None
 
     def coefficients(self, landmark_displacement: np.ndarray) -> np.ndarray:
         d = np.asarray(landmark_displacement, np.float32)
         return d.reshape(len(d), -1) @ self.map
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
-        return self.refine(self.rig.evaluate(self.coefficients(landmark_displacement)), landmark_displacement)
+        return self._dense(landmark_displacement, None)
 
-    def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
+    def _dense(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+        """The decoded displacements (``base`` None) or frames. With a landmark fit, ``c D + W (x - (c D)[lm])``
+        is computed as ``c D' + W x`` (``D'``: the shapes with their own landmark residual spread,
+        :meth:`~.landmark_fit.LandmarkFit.corrected_shapes`), both products on ``threads`` workers."""
+        c = self.coefficients(landmark_displacement)
+        if self.landmark_fit is None:
+            return self.evaluate(c, base)
+        if self.matmul is None or self.spread is None:  # numpy's BLAS (the benchmark's old-behaviour check)
+            d = self.landmark_fit.apply(self._need_rig().evaluate(c), landmark_displacement)
+            return d if base is None else displace(base, d)
+        offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
+        frames = self.matmul(c, offset).reshape(len(c), -1, 3)
+        x = np.asarray(landmark_displacement, np.float32)
+        spread = self.spread(x.transpose(0, 2, 1).reshape(-1, x.shape[1]))  # (T * 3, N)
+        frames += spread.reshape(len(c), 3, -1).transpose(0, 2, 1)
+        return frames
+
+    def decode_frames(self, landmark_displacement: np.ndarray,
+                      chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The dense frames and their ARKit weights; the weights need only the coefficients, so their solve
+        runs on one of the ``threads`` while the others evaluate the shapes."""
+        return self._beside(landmark_displacement, None)
+
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        return self._beside(landmark_displacement, base)  # the base is added by the product's workers
+
+    def _beside(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        if self.matmul is None:
+            return self._dense(landmark_displacement, base), self.blendshapes(landmark_displacement, None)
+        weights = self.matmul.model.submit(lambda: self.blendshapes(landmark_displacement, None))
+        return self._dense(landmark_displacement, base), weights.result()
+
+    def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
         if self.settings.get("blendshapes", "dense") == "landmarks":
             return self.weights_from_landmarks(landmark_displacement)
         if self.laplacian is not None and (self.settings.get("smooth") or {}).get("iterations"):
@@ -216,12 +273,17 @@ class RigDecoder(Decoder):
     kind = "rig"
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
-        return self.rig.evaluate(self.weights_from_landmarks(landmark_displacement))
+        return self.evaluate(self.weights_from_landmarks(landmark_displacement))
 
     def decode_frames(self, landmark_displacement: np.ndarray,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         w = self.weights_from_landmarks(landmark_displacement)
-        return self.rig.evaluate(w), w
+        return self.evaluate(w), w
+
+    def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
+                    chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        w = self.weights_from_landmarks(landmark_displacement)
+        return self.evaluate(w, base), w
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray:
         return self.weights_from_landmarks(landmark_displacement)
@@ -272,6 +334,16 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK, ref
     if rig is None:
         raise ModelError(f"the '{kind}' decoder needs {RIG_FILE}, which the manifest does not list; rebuild the models")
     if kind == "linear":
-        return LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
-                             landmarks, settings, fit)
-    return RigDecoder(rig, landmarks, settings)
+        decoder = LinearDecoder(rig, bundle.read_model_file(settings.get("file", LINEAR_FILE), load_linear_map),
+                                landmarks, settings, fit)
+    else:
+        decoder = RigDecoder(rig, landmarks, settings)
+    # the shapes' product on onnxruntime, ``threads`` runs at once (numpy's BLAS pool ignores ``threads``)
+    providers = bundle.decoder.providers
+    if fit is None:
+        decoder.matmul = MatMulModel(rig.flat, workers=bundle.threads, providers=providers)
+    else:  # the linear kind with its landmark fit: c D' + W x (LinearDecoder._dense)
+        decoder.matmul = MatMulModel(fit.corrected_shapes(rig.flat), workers=bundle.threads, providers=providers)
+        decoder.spread = MatMulModel(fit.weights.T, workers=bundle.threads, providers=providers,
+                                     name="landmark_spread.onnx")
+    return decoder

@@ -51,6 +51,15 @@ class LandmarkFit:
         return dense + spread.reshape(len(self.weights), t, 3).transpose(1, 0, 2)
 
 
+    def corrected_shapes(self, flat: np.ndarray) -> np.ndarray:
+        """Shapes ``flat`` (S, N * 3) with their own landmark residual spread: ``D_s - W D_s[landmarks]``, so a
+        linear decode ``c D + W (x - (c D)[landmarks])`` is ``c D' + W x``."""
+        shapes = np.asarray(flat, np.float32).reshape(len(flat), len(self.weights), 3)
+        lm = shapes[:, self.landmarks].transpose(1, 0, 2).reshape(len(self.landmarks), -1)  # (K, S * 3)
+        spread = (self.weights @ lm).reshape(len(self.weights), len(flat), 3).transpose(1, 0, 2)
+        return (shapes - spread).reshape(len(flat), -1)
+
+
 def load_landmark_fit(path, data: bytes | None = None, landmarks: np.ndarray | None = None,
                       num_vertices: int | None = None) -> LandmarkFit:
     """The :class:`LandmarkFit` of ``landmark_fit.npz`` (``data``: its bytes, already read and checked);
