@@ -37,19 +37,25 @@ def neutral():
     return v[lm]
 
 
-def _by_hand(gen, neutral, ids, seed, frames, anchor=True):
+def _apex(neutral, label):
+    protos = prototypes()
+    return neutral.copy() if LABELS[label] == "neutral" else neutral + protos[label] * normalise(neutral).scale
+
+
+def _by_hand(gen, neutral, ids, seed, frames, anchor=True, apex=True):
     """The composition written out step by step, one transition after the other (no batching tricks)."""
     k = len(ids) - 1
     z = np.random.default_rng(seed).standard_normal((k, 128)).astype(np.float32)
     q, amp = gen(z, np.asarray(ids[:-1]), np.asarray(ids[1:]))
-    protos = prototypes()
-    start = neutral.copy() if LABELS[ids[0]] == "neutral" else neutral + protos[ids[0]] * normalise(neutral).scale
+    start = _apex(neutral, ids[0])
     parts = [start[None]]
     for i in range(k):
         full = from_unit(sphere.normalise_point(q[i]), np.maximum(np.float64(amp[i]), 0.0))
         if frames != 30:
             full = resample_srvf(full, frames - 1)
         track = landmark_track(to_unit(full), start, reference=neutral)
+        if apex:  # the start's offset from the start label's apex, removed linearly along the transition
+            track = track + np.linspace(0.0, 1.0, frames)[:, None, None] * (_apex(neutral, ids[i]) - track[0])
         if anchor and LABELS[ids[i + 1]] == "neutral":
             track = track + np.linspace(0.0, 1.0, frames)[:, None, None] * (neutral - track[-1])
         parts.append(track[1:])
@@ -68,6 +74,47 @@ def test_compose_equals_the_step_by_step_recomputation(gen, neutral, names, seed
     np.testing.assert_array_equal(track, _by_hand(gen, neutral, ids, seed, frames))
     free = c.compose(gen, neutral, names, seed, LABELS, prototypes(), frames=frames, anchor_neutral=False)
     np.testing.assert_array_equal(free, _by_hand(gen, neutral, ids, seed, frames, anchor=False))
+    loose = c.compose(gen, neutral, names, seed, LABELS, prototypes(), frames=frames, anchor_neutral=False,
+                      anchor_apex=False)
+    np.testing.assert_array_equal(loose, _by_hand(gen, neutral, ids, seed, frames, anchor=False, apex=False))
+
+
+def _biased(gen, neutral, bias):
+    """``gen`` whose every motion overshoots: played on ``neutral`` it ends ``bias`` (mm) further."""
+
+    def call(z, start, end):
+        m = c.motions(gen, start, end, z)
+        track = landmark_track(m, np.broadcast_to(neutral, (len(z), 68, 3)), reference=neutral)
+        track = track + np.linspace(0, 1, track.shape[1])[:, None, None] * bias
+        back = encode_motion(track, reference=neutral)
+        return back.unit.astype(np.float32), back.amplitude.astype(np.float32)
+
+    return call
+
+
+def test_ends_that_miss_the_apex_do_not_carry_into_the_next_transition(gen, neutral):
+    """Drift: every generated end misses its apex by the same offset. Without the apex anchor the offset adds
+    up over a 10-transition sequence; with it every seam sits at the same distance from its label's apex."""
+    names = ["bareteeth", "eyebrow", "lips_up", "mouth_open", "high_smile", "cheeks_in", "mouth_side", "eyebrow",
+             "lips_up", "bareteeth", "mouth_open"]
+    ids = [LABELS.index(n) for n in names]
+    bias = np.zeros((68, 3))
+    bias[:, 1] = 0.3  # a constant 0.3 mm miss
+    biased = _biased(gen, neutral, bias)
+    exact = c.compose(gen, neutral, names, 4, LABELS, prototypes())
+    apexes = np.stack([_apex(neutral, i) for i in ids[1:]])
+    for anchored in (True, False):
+        track = c.compose(biased, neutral, names, 4, LABELS, prototypes(), anchor_apex=anchored)
+        miss = np.linalg.norm(track[29::29] - exact[29::29], axis=-1).mean(-1)  # seams vs the unbiased run
+        if anchored:
+            np.testing.assert_allclose(miss, np.linalg.norm(bias, axis=-1).mean(), rtol=0.05)  # flat: no drift
+        else:
+            assert miss[-1] > 8 * miss[0]  # the offset accumulates
+    # the unbiased generator's seams lie at the ends its motions reach from each start label's apex
+    reach = np.stack([c.transition(gen, neutral, a, b, 4, LABELS, prototypes(), z=c.noise(4, 10)[j])[-1]
+                      for j, (a, b) in enumerate(zip(ids[:-1], ids[1:]))])
+    np.testing.assert_allclose(exact[29::29], reach, atol=1e-5)  # float32 generator, other batch
+    assert np.linalg.norm(reach - apexes, axis=-1).mean() > 0  # (they are generated ends, not the prototypes)
 
 
 def test_facemotion_landmark_track_is_the_composition(models, gen, neutral):

@@ -36,12 +36,15 @@ def test_pairs_and_sequences_are_fixed_and_valid():
     assert sorted({a for a, _ in pairs}) == list(range(13))
     seqs = sequences(13)
     assert len(seqs) == 5 and all(len(s) == 4 and all(x != y for x, y in zip(s[:-1], s[1:])) for s in seqs)
+    long = sequences(13, transitions=10)
+    assert all(len(s) == 11 and all(x != y for x, y in zip(s[:-1], s[1:])) for s in long)
 
 
 def test_synthetic_composed_ground_truth_chains():
     data = synthetic_data()
-    for c in data.composed:
-        assert c.track.shape == (1 + 29 * 3, 68, 3)
+    assert len(data.composed) == len(data.composed_long) == 5
+    for c in data.composed + data.composed_long:
+        assert c.track.shape == (1 + 29 * (len(c.labels) - 1), 68, 3)
         # transitions chain: the start of each is the end of the previous (no jump at the seams)
         steps = np.linalg.norm(np.diff(c.track, axis=0), axis=-1).mean(-1)
         assert steps[29] < 5 * np.median(steps) + 1e-9
@@ -76,13 +79,22 @@ def test_quick_evaluation_end_to_end(tmp_path):
     main(["--quick", "--runs", str(tmp_path / "runs"), "--md", str(md), "--json", str(js), "--img-dir", str(img)])
     rec = json.loads(js.read_text())["synthetic"]
     assert set(rec) == {"classification_real_test", "specificity_real_mm", "diversity_real_mm", "onnx_runtime",
-                        "torch_checkpoint"}
+                        "torch_checkpoint", "diversity_ratio", "specificity_ratio", "classification_mean",
+                        "composed_ratio_3", "composed_ratio_10", "checkpoint", "anchor_apex"}
     for path in ("onnx_runtime", "torch_checkpoint"):
         res = rec[path]
         assert set(res) == {"classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
-                            "diversity_mm"}
+                            "composed_long_error_by_transition_mm", "diversity_mm"}
         assert 0.0 <= res["classification_mean"] <= 1.0 and len(res["composed_error_by_transition_mm"]) == 3
+        assert len(res["composed_long_error_by_transition_mm"]) == 10
         assert all(np.isfinite(v) and v >= 0 for k, v in res.items() if k.endswith("_mm") and not isinstance(v, list))
+    # the goal numbers are the runtime path's ratios
+    run = rec["onnx_runtime"]
+    assert rec["diversity_ratio"] == pytest.approx(run["diversity_mm"] / rec["diversity_real_mm"])
+    assert rec["specificity_ratio"] == pytest.approx(run["specificity_mean_mm"] / rec["specificity_real_mm"])
+    assert rec["classification_mean"] == run["classification_mean"]
+    long = run["composed_long_error_by_transition_mm"]
+    assert rec["composed_ratio_10"] == pytest.approx(long[-1] / long[0])
     # the ONNX export and its checkpoint score alike through the same numpy composition
     for k in ("specificity_mean_mm", "diversity_mm"):
         assert rec["onnx_runtime"][k] == pytest.approx(rec["torch_checkpoint"][k], rel=1e-4)

@@ -16,9 +16,15 @@ Conventions (for labels ``[l0, ..., lk]``, k transitions, on a face with neutral
   (:func:`start_landmarks`; prototypes are normalised apex displacements, ``scale`` the Frobenius norm
   of the centred ``N``); transition i starts at the last frame of transition i-1.
 * A transition is re-sampled in SRVF time to ``frames`` frames and integrated from its start with
-  reference ``N`` (:func:`play`); a transition that ends in "neutral" ends exactly on ``N`` (the
-  generated end's offset is spread linearly over the transition, ``anchor_neutral``), so drift cannot
-  build up across a sequence. Consecutive transitions share their boundary frame: ``k*(frames-1)+1`` frames.
+  reference ``N`` (:func:`play`). The generator is conditioned on labels only: its motion ``a -> b`` is
+  the move from ``a``'s apex to a ``b`` apex. A start that is not ``a``'s apex (the previous generated
+  end, or a given ``start``) would carry its offset into the end and on through the sequence (drift), so
+  the offset ``start - start_landmarks(a)`` is removed linearly along the transition (``anchor_apex``,
+  :func:`apex_correction`): the end lands where the same motion from ``a``'s apex lands, i.e. on the
+  generator's distribution of ``b`` apexes; a transition that starts at ``a``'s apex is unchanged.
+  A transition that ends in "neutral" ends exactly on ``N`` (the generated end's offset is spread
+  linearly over the transition, ``anchor_neutral``). Consecutive transitions share their boundary frame:
+  ``k*(frames-1)+1`` frames.
 * Interpolation: :func:`interpolate` blends two label pairs (same noise), :func:`interpolate_seeds` two
   seeds of one pair; unit SRVFs follow :func:`~.sphere.geodesic`, amplitudes and starts linearly.
 """
@@ -98,16 +104,26 @@ def play(motion: Motion, frames: int, start: np.ndarray, neutral: np.ndarray) ->
     return landmark_track(to_unit(q), start, reference=neutral)
 
 
+def apex_correction(track: np.ndarray, apex: np.ndarray) -> np.ndarray:
+    """``track`` (..., frames, 68, 3) with its start's offset from ``apex`` (..., 68, 3) removed linearly.
+
+    Frame 0 stays the start; the last frame moves by ``apex - start``: the end the same motion reaches
+    from ``apex``.
+    """
+    ramp = np.linspace(0.0, 1.0, track.shape[-3])[:, None, None]
+    return track + ramp * (np.asarray(apex, np.float64) - track[..., :1, :, :])
+
+
 def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], seed: int | None,
             labels: Seq[str], prototypes: np.ndarray, *, count: int | None = None, frames: int = FRAMES,
             start: np.ndarray | None = None, z: np.ndarray | None = None, anchor_neutral: bool = True,
-            latent_dim: int = LATENT_DIM) -> np.ndarray:
+            anchor_apex: bool = True, latent_dim: int = LATENT_DIM) -> np.ndarray:
     """The landmark track over the labels ``sequence`` (>= 2): ``(k*(frames-1)+1, 68, 3)`` mm for k transitions.
 
     ``neutral``: the face's neutral landmarks (68, 3). ``count`` samples at once (noise ``(count, k, latent)``
     from ``seed``, one generator call): ``(count, k*(frames-1)+1, 68, 3)``. ``start`` (68, 3) or
     ``(count, 68, 3)`` overrides the first start configuration; ``z`` ``(k, latent)`` / ``(count, k, latent)``
-    overrides the noise.
+    overrides the noise. ``anchor_apex`` / ``anchor_neutral``: the end corrections of the module docstring.
     """
     ids = label_ids(sequence, labels)
     if len(ids) < 2:
@@ -125,6 +141,8 @@ def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], see
     ramp = np.linspace(0.0, 1.0, frames)[:, None, None]
     for i in range(k):
         track = play(Motion(unit[:, i], amp[:, i]), frames, cur, neutral)
+        if anchor_apex:
+            track = apex_correction(track, start_landmarks(neutral, int(ids[i]), labels, prototypes))
         if anchor_neutral and labels[ids[i + 1]] == NEUTRAL:
             track = track + ramp * (neutral - track[:, -1])[:, None]
         parts.append(track[:, 1:])

@@ -5,13 +5,14 @@
 ``test_subjects`` subjects in natural order are held out); prototypes are recomputed on the training
 subjects only. Composed ground truth: 5 label sequences A->B->C->D (fixed seed), played by the
 synthesiser's apex-to-apex transitions (``preset_transitions``, ``kind="transition"``) of the held-out
-subjects, each transition re-sampled to 30 frames and chained, in the subject's normalised neutral frame.
+subjects, each transition re-sampled to 30 frames and chained, in the subject's normalised neutral frame;
+and 5 sequences of ``LONG`` (10) transitions the same way (``composed_long``, the drift check of Fig. 7).
 ``synthetic_data()`` is the same on :func:`training.toy.synthetic_transitions` (for ``--quick``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from training.data.transitions import Transitions
 from training.toy import synthetic_transitions
 
 FRAMES = 30
+LONG = 10  # transitions of the long composed sequences
 
 
 @dataclass
@@ -42,6 +44,7 @@ class EvalData:
     reference: np.ndarray  # (68, 3) normalised mean training neutral: the face generated motions play on
     composed: list[Composed]
     source: str
+    composed_long: list[Composed] = field(default_factory=list)  # LONG transitions each (the no-drift check)
 
 
 def neutral_of(ts: Transitions, subjects: np.ndarray) -> np.ndarray:
@@ -100,21 +103,22 @@ def synthetic_data(num_labels: int = 5, subjects: int = 5, per_pair: int = 2, se
     ts = synthetic_transitions(num_labels, subjects, per_pair, seed)
     test_subj = ts.subjects[-1]
     train, test = split(ts, [test_subj])
-    composed = []
-    for seq in sequences(num_labels, seed=seed):
-        parts = []
-        for a, b in zip(seq[:-1], seq[1:]):
-            i = np.flatnonzero((test.start == a) & (test.end == b))[0]
-            parts.append(test.tracks[i])
-        composed.append(Composed(seq, test_subj, neutral_of(test, np.asarray([test_subj]))[0], _chain(parts)))
-    return EvalData("synthetic", train, test, reference_face(train), composed, "synthetic_transitions()")
+    neutral = neutral_of(test, np.asarray([test_subj]))[0]
+
+    def chained(seq):
+        parts = [test.tracks[np.flatnonzero((test.start == a) & (test.end == b))[0]] for a, b in zip(seq[:-1], seq[1:])]
+        return Composed(seq, test_subj, neutral, _chain(parts))
+
+    composed = [chained(s) for s in sequences(num_labels, seed=seed)]
+    composed_long = [chained(s) for s in sequences(num_labels, transitions=LONG, seed=seed)]
+    return EvalData("synthetic", train, test, reference_face(train), composed, "synthetic_transitions()", composed_long)
 
 
 def rig_data(rig: str, cache: Path, test_subjects: int = 3, seed: int = 0, progress: bool = True) -> EvalData:
     """The CoMA-like evaluation data on ``rig`` (built once into ``cache``)."""
     from training.data.augment import augment
     from training.data.readers import natural_key
-    from training.data.synth.presets import cached_preset, get_preset, preset_transitions
+    from training.data.synth.presets import cached_preset, get_preset
 
     labels = get_preset("coma-like").labels
     cache.mkdir(parents=True, exist_ok=True)
@@ -128,8 +132,18 @@ def rig_data(rig: str, cache: Path, test_subjects: int = 3, seed: int = 0, progr
     ts.source = source
     held = sorted(ts.subjects, key=natural_key)[-test_subjects:]
     train, test = split(ts, held)
-    seqs = sequences(len(labels), seed=seed)
-    if not cpath.is_file():
+    composed = _composed(rig, held, sequences(len(labels), seed=seed), cpath, ts, labels, seed, progress)
+    composed_long = _composed(rig, held, sequences(len(labels), transitions=LONG, seed=seed),
+                              cache / f"composed{LONG}.npz", ts, labels, seed, progress)
+    return EvalData(rig, train, test, reference_face(train), composed, source, composed_long)
+
+
+def _composed(rig: str, held: list[str], seqs: list[tuple[int, ...]], path: Path, ts: Transitions, labels: list[str],
+              seed: int, progress: bool) -> list[Composed]:
+    """Ground-truth composed sequences ``seqs`` of each held-out subject (apex-to-apex takes cached in ``path``)."""
+    from training.data.synth.presets import preset_transitions
+
+    if not path.is_file():
         pairs = sorted({(labels[a], labels[b]) for s in seqs for a, b in zip(s[:-1], s[1:])})
         gt = preset_transitions("coma-like", rig, pairs, seed=seed, progress=progress).select(subjects=held, kind=None)
         lm = np.asarray(gt.landmarks)
@@ -138,12 +152,12 @@ def rig_data(rig: str, cache: Path, test_subjects: int = 3, seed: int = 0, progr
             f = normalise(gt.neutrals[t.subject][lm].astype(np.float64))
             rows[f"{t.subject}|{t.label}|{t.end_label}"] = resample_track(
                 (t.vertices[:, lm].astype(np.float64) - f.centre) / f.scale, FRAMES)
-        np.savez(cpath, **rows)
-    with np.load(cpath) as z:
+        np.savez(path, **rows)
+    with np.load(path) as z:
         rows = {k: z[k] for k in z.files}
-    composed = []
+    out = []
     for seq in seqs:
         for subj in held:
             parts = [rows[f"{subj}|{labels[a]}|{labels[b]}"] for a, b in zip(seq[:-1], seq[1:])]
-            composed.append(Composed(seq, subj, neutral_of(ts, np.asarray([subj]))[0], _chain(parts)))
-    return EvalData(rig, train, test, reference_face(train), composed, source)
+            out.append(Composed(seq, subj, neutral_of(ts, np.asarray([subj]))[0], _chain(parts)))
+    return out

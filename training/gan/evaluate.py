@@ -14,12 +14,13 @@ wrapped by :func:`training.gan.generate.torch_callable` (the same numpy path). M
   of the pair (Fig. 6); the real spread: each held-out transition to its nearest other transition of the pair.
 * Classification: a random forest on the training transitions (flattened displacement tracks, 156 pair
   classes) tested on the 2,496 generated samples; accuracy per pair, averaged.
-* Composed sequences: 5 sequences of 3 transitions, 64 samples each, on each held-out subject from its
-  ground-truth start; per-frame error against the synthesiser's apex-to-apex transitions (Fig. 7).
+* Composed sequences: 5 sequences of 3 transitions and 5 of 10, 64 samples each, on each held-out subject
+  from its ground-truth start; per-frame error against the synthesiser's apex-to-apex transitions (Fig. 7).
 * Diversity: mean pairwise distance of the 64 samples of a pair, beside the real transitions' of the pair.
 
 Distances: displacement tracks from the neutral, mean over landmarks of the Euclidean distance, in mm on
-the reference face (normalised units x mean neutral scale). Writes ``docs/gan.md``, ``docs/results/gan.json``
+the reference face (normalised units x mean neutral scale). Writes ``docs/gan.md``, ``docs/results/gan.json`` (per rig the goal numbers of :func:`goals` on the
+ONNX runtime path, then the details)
 and ``docs/img/gan_{specificity,composed}_<rig>.png``. ``--quick``: synthetic data, a tiny run (< 60 s).
 """
 
@@ -72,9 +73,24 @@ def pair_tracks(gen: GeneratorFn, neutral: np.ndarray, labels: list[str], protot
 
 
 def composed_tracks(gen: GeneratorFn, neutral: np.ndarray, labels: list[str], prototypes: np.ndarray,
-                    sequence: tuple[int, ...], seed: int, samples: int, start: np.ndarray | None = None) -> np.ndarray:
+                    sequence: tuple[int, ...], seed: int, samples: int, start: np.ndarray | None = None,
+                    anchor_apex: bool = True) -> np.ndarray:
     """The ``samples`` generated tracks (samples, 1 + 29 k, 68, 3) of a label sequence (runtime composition)."""
-    return compose(gen, neutral, list(sequence), seed, labels, prototypes, count=samples, start=start)
+    return compose(gen, neutral, list(sequence), seed, labels, prototypes, count=samples, start=start,
+                   anchor_apex=anchor_apex)
+
+
+def composed_error(gen: GeneratorFn, composed: list, labels: list[str], prototypes: np.ndarray, seed: int,
+                   samples: int, scale: float, anchor_apex: bool = True) -> np.ndarray:
+    """Per-frame error (mm) of the composed sequences against their ground truth, mean over sequences and samples."""
+    return np.mean([np.linalg.norm(composed_tracks(gen, c.neutral, labels, prototypes, c.labels, seed + j, samples,
+                                                   start=c.track[0], anchor_apex=anchor_apex) - c.track,
+                                   axis=-1).mean(axis=(0, 2)) * scale for j, c in enumerate(composed)], axis=0)
+
+
+def by_transition(curve: np.ndarray) -> list[float]:
+    """Mean of a composed error curve (1 + 29 k frames) over each transition's frames after its start."""
+    return [float(curve[1 + 29 * t: 1 + 29 * (t + 1)].mean()) for t in range((len(curve) - 1) // 29)]
 
 
 def onnx_generator(onnx_path: Path) -> GeneratorFn:
@@ -88,7 +104,8 @@ def generators(checkpoint: Path, onnx_path: Path) -> dict[str, GeneratorFn]:
             "torch_checkpoint": torch_callable(load_generator(load_checkpoint(checkpoint)))}
 
 
-def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SAMPLES, seed: int = 0) -> dict:
+def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SAMPLES, seed: int = 0,
+                 anchor_apex: bool = True) -> dict:
     """All metrics of one rig for each generator path; returns the result record (with per-frame curves)."""
     t0 = time.perf_counter()
     labels, protos, scale = data.train.labels, data.train.prototypes, data.train.neutral_scale_mm
@@ -128,22 +145,23 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
             held = test_disp[(data.test.start == a) & (data.test.end == b)]
             if len(held):
                 spec_curves.append(metrics.nearest_curves(gen_disp, held).mean(axis=0) * scale)
-        comp = np.mean([np.linalg.norm(composed_tracks(gen, c.neutral, labels, protos, c.labels,
-                                                       seed * 100000 + 5000 + j, samples, start=c.track[0])
-                                       - c.track, axis=-1).mean(axis=(0, 2)) * scale
-                        for j, c in enumerate(data.composed)], axis=0)
-        k = (len(comp) - 1) // 29
+        comp = composed_error(gen, data.composed, labels, protos, seed * 100000 + 5000, samples, scale, anchor_apex)
         spec = np.mean(spec_curves, axis=0)
         paths[name] = {
             "classification_mean": float(np.mean(accs)), "specificity_mean_mm": float(spec.mean()),
-            "composed_error_by_transition_mm": [float(comp[1 + 29 * t: 1 + 29 * (t + 1)].mean()) for t in range(k)],
+            "composed_error_by_transition_mm": by_transition(comp),
             "diversity_mm": float(np.nanmean(div)), "curves": {"specificity": spec.tolist(), "composed": comp.tolist()},
             "wall_s": time.perf_counter() - t1}
+        if data.composed_long:
+            long = composed_error(gen, data.composed_long, labels, protos, seed * 100000 + 7000, samples, scale,
+                                  anchor_apex)
+            paths[name]["composed_long_error_by_transition_mm"] = by_transition(long)
+            paths[name]["curves"]["composed_long"] = long.tolist()
     return {
         "paths": paths, "classification_real_test": real_acc,
         "specificity_real_mm": float(real.mean()) if real is not None else float("nan"),
         "diversity_real_mm": float(np.nanmean(div_real)), "specificity_real_curve": None if real is None else real.tolist(),
-        "pairs": len(pairs), "pairs_without_held_out": skipped, "samples_per_pair": samples,
+        "anchor_apex": anchor_apex, "pairs": len(pairs), "pairs_without_held_out": skipped, "samples_per_pair": samples,
         "train_transitions": len(data.train), "test_transitions": len(data.test), "data_source": data.source,
         "eval_wall_s": time.perf_counter() - t0,
     }
@@ -179,14 +197,18 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
     out.append(img_dir / f"gan_specificity_{rig}.png")
     fig.savefig(out[-1])
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
-    for name, p in rec["paths"].items():
-        comp = p["curves"]["composed"]
-        ax.plot(comp, styles[name], label=PATH_NAMES[name])
-    for t in range(1, (len(comp) - 1) // 29):
-        ax.axvline(29 * t, color="grey", lw=0.8, ls=":")
-    ax.set(xlabel="frame", ylabel="error vs ground truth (mm)", title=f"Composed sequences ({rig})")
-    ax.legend(fontsize=7)
+    curves = [k for k in ("composed", "composed_long") if k in next(iter(rec["paths"].values()))["curves"]]
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.2), dpi=100, squeeze=False)
+    for ax, key in zip(axes[0], curves):
+        for name, p in rec["paths"].items():
+            comp = p["curves"][key]
+            ax.plot(comp, styles[name], label=PATH_NAMES[name])
+        k = (len(comp) - 1) // 29
+        for t in range(1, k):
+            ax.axvline(29 * t, color="grey", lw=0.8, ls=":")
+        ax.set(xlabel="frame", ylabel="error vs ground truth (mm)", ylim=(0, None),
+               title=f"Composed sequences, {k} transitions ({rig})")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     out.append(img_dir / f"gan_composed_{rig}.png")
     fig.savefig(out[-1])
@@ -200,8 +222,21 @@ def write_docs(results: dict, md: Path, command: str, quick: bool) -> None:
     md.write_text(render(results, command, quick))
 
 
+def goals(rec: dict, path: str = "onnx_runtime") -> dict:
+    """The issue's goal numbers of one rig, on the runtime path: ratios to the real data, last/first composed error."""
+    m = rec["paths"][path]
+    out = {"diversity_ratio": m["diversity_mm"] / rec["diversity_real_mm"],
+           "specificity_ratio": m["specificity_mean_mm"] / rec["specificity_real_mm"],
+           "classification_mean": m["classification_mean"]}
+    for key, name in (("composed_error_by_transition_mm", "composed_ratio_3"),
+                      ("composed_long_error_by_transition_mm", "composed_ratio_10")):
+        if key in m:
+            out[name] = m[key][-1] / m[key][0]
+    return out
+
+
 def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_path: Path, img_dir: Path,
-        command: str, seed: int = 0, lr: float = 5e-4, batch: int = 64) -> dict:
+        command: str, seed: int = 0, lr: float = 5e-4, batch: int = 64, anchor_apex: bool = True) -> dict:
     """Train where needed, evaluate each rig, write the JSON, the plots and the markdown."""
     results = {}
     for rig in rigs:
@@ -225,17 +260,21 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
             data.train.save(runs / rig / "train.npz")
             train(data.train, runs / rig, cfg, command=cmd, progress=not quick)
         onnx_path = export_generator_checkpoint(ckpt, runs / rig / "generator.onnx")  # what a user would ship
-        rec = evaluate_rig(data, generators(ckpt, onnx_path), samples=8 if quick else SAMPLES, seed=seed)
+        rec = evaluate_rig(data, generators(ckpt, onnx_path), samples=8 if quick else SAMPLES, seed=seed,
+                           anchor_apex=anchor_apex)
+        rec["goals"] = goals(rec)
         rec.update(checkpoint_info(ckpt), onnx=str(onnx_path))
         rec["data_wall_s"] = time.perf_counter() - t0 - rec["eval_wall_s"]
         rec["images"] = [str(p.relative_to(img_dir.parent.parent)) if p.is_relative_to(img_dir.parent.parent)
                          else str(p) for p in plot(rec, rig, img_dir)]
         results[rig] = rec
     json_path.parent.mkdir(parents=True, exist_ok=True)
-    keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm", "diversity_mm")
+    keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
+            "composed_long_error_by_transition_mm", "diversity_mm")
     real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
-    json_path.write_text(json.dumps({r: ({**{k: v[k] for k in real}, **{p: {k: m[k] for k in keys}
-                                                                       for p, m in v["paths"].items()}})
+    json_path.write_text(json.dumps({r: ({**v["goals"], **{k: v[k] for k in real},
+                                          **{p: {k: m[k] for k in keys if k in m} for p, m in v["paths"].items()},
+                                          "checkpoint": str(runs / r / "final.pt"), "anchor_apex": anchor_apex})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
     (json_path.with_name(json_path.stem + "_detail.json")).write_text(json.dumps(results, indent=1) + "\n")
     write_docs(results, md, command, quick)
@@ -252,6 +291,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--lr", type=float, default=5e-4, help="learning rate of such a training run")
     ap.add_argument("--batch", type=int, default=64, help="batch of such a training run")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-anchor-apex", action="store_true",
+                    help="compose without the apex anchor (the drift of the earlier composition, for comparison)")
     ap.add_argument("--md", type=Path, default=REPO / "docs" / "gan.md")
     ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "gan.json")
     ap.add_argument("--img-dir", type=Path, default=REPO / "docs" / "img")
@@ -261,13 +302,15 @@ def main(argv: list[str] | None = None) -> None:
     runs = args.runs or (cache_root() / ("quick" if args.quick else ""))
     iters = args.iters if args.iters is not None else (15 if args.quick else 2200)
     command = "python -m training.gan.evaluate " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed, args.lr, args.batch)
+    res = run(rigs, args.quick, runs, iters, args.md, args.json, args.img_dir, command, args.seed, args.lr, args.batch,
+              anchor_apex=not args.no_anchor_apex)
     for rig, rec in res.items():
         if "skipped" in rec:
             print(f"{rig}: skipped ({rec['skipped']})")
         else:
             for name, m in rec["paths"].items():
-                print(f"{rig} [{PATH_NAMES[name]}]: accuracy {m['classification_mean']:.3f}, specificity "
+                print(f"{rig} [{PATH_NAMES[name]}]: composed (10) "
+                      f"{np.round(m.get('composed_long_error_by_transition_mm', []), 2)} mm; accuracy {m['classification_mean']:.3f}, specificity "
                       f"{m['specificity_mean_mm']:.2f} mm (real {rec['specificity_real_mm']:.2f}), composed "
                       f"{np.round(m['composed_error_by_transition_mm'], 2)} mm, diversity {m['diversity_mm']:.2f} mm "
                       f"(real {rec['diversity_real_mm']:.2f})")

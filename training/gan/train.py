@@ -53,6 +53,9 @@ class TrainConfig:
     gp_weight: float = 10.0
     alpha_adv: float = 1.0
     alpha_rec: float = 10.0
+    alpha_div: float = 0.0  # mode-seeking weight (0: the paper's loss)
+    rec_samples: int = 1  # >1: L_r against the nearest of this many samples per real one (1: the paper's L1)
+    init: str | None = None  # fine-tune: start the networks from this checkpoint (a fresh run only)
     log_every: int = 50
     ckpt_every: int = 500
     max_minutes: float | None = None  # stop early (and say so in the log) when the wall time runs out
@@ -116,6 +119,11 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
         opt_d.load_state_dict(ck["opt_d"])
         rng.set_state(ck["rng"][rank] if rank < len(ck["rng"]) else ck["rng"][0])
         start_iter, history, wall0 = ck["iteration"], ck["history"], ck["wall_time_s"]
+    elif cfg.init:
+        ck = load_checkpoint(cfg.init)
+        G.load_state_dict(ck["generator"])
+        D.load_state_dict(ck["critic"])
+        previous = f"init from {cfg.init} ({ck.get('iteration')} iterations of: {ck.get('train_command')})"
     bl = cfg.batch // world
     M = len(prep.v)
     p32 = G.p
@@ -124,10 +132,11 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
         idx = torch.randint(0, M, (bl,), generator=rng)
         return prep.v[idx], prep.a[idx], prep.start[idx], prep.end[idx]
 
-    def fake(s, e):
+    def fake(s, e, with_noise=False):
         z = torch.randn(bl, cfg.model.noise_dim, generator=rng)
         v, a = G(z, s, e)
-        return st.log_map(p32, st.exp_map(p32, v, dims=2), dims=2), a
+        v = st.log_map(p32, st.exp_map(p32, v, dims=2), dims=2)
+        return (v, a, z) if with_noise else (v, a)
 
     meta = {"config": {k: v for k, v in asdict(cfg).items() if k != "model"}, "model_config": cfg.model.to_dict(),
             "labels": data.labels, "p": prep.p.astype(np.float32), "prototypes": data.prototypes.astype(np.float32),
@@ -162,8 +171,16 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
             distributed.average_gradients(D, world)
             opt_d.step()
         rv, ra, s, e = real_batch()
-        fv, fa = fake(s, e)
-        loss_g, logs_g = generator_loss(D, fv, fa, rv, ra, s, e, cfg.alpha_adv, cfg.alpha_rec)
+        fv, fa, z1 = fake(s, e, with_noise=True)
+        if cfg.rec_samples > 1:
+            more = [fake(s, e) for _ in range(cfg.rec_samples - 1)]
+            fv = torch.stack([fv] + [m[0] for m in more])
+            fa = torch.stack([fa] + [m[1] for m in more])
+        second = None
+        if cfg.alpha_div > 0:
+            fv2, fa2, z2 = fake(s, e, with_noise=True)
+            second = (fv2, fa2, z1, z2)
+        loss_g, logs_g = generator_loss(D, fv, fa, rv, ra, s, e, cfg.alpha_adv, cfg.alpha_rec, cfg.alpha_div, second)
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         distributed.average_gradients(G, world)
@@ -218,6 +235,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-critic", type=int, default=5)
     ap.add_argument("--lr", type=float, default=TrainConfig.lr, help="Adam learning rate (paper: 1e-4)")
+    ap.add_argument("--alpha-rec", type=float, default=TrainConfig.alpha_rec, help="L1 reconstruction weight (paper: 10)")
+    ap.add_argument("--alpha-div", type=float, default=TrainConfig.alpha_div,
+                    help="mode-seeking weight (0: off, the paper's loss)")
+    ap.add_argument("--rec-samples", type=int, default=TrainConfig.rec_samples,
+                    help="L1 against the nearest of this many generated samples per real one (1: the paper's)")
+    ap.add_argument("--init", default=None, help="fine-tune: start the networks from this checkpoint")
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop early after this wall time")
@@ -225,7 +248,8 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic, lr=args.lr,
-                      ckpt_every=args.ckpt_every, max_minutes=args.max_minutes)
+                      ckpt_every=args.ckpt_every, max_minutes=args.max_minutes, alpha_rec=args.alpha_rec,
+                      alpha_div=args.alpha_div, rec_samples=args.rec_samples, init=args.init)
     command = "python -m training.gan.train " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
         path = train(args.transitions, args.out, cfg, resume=args.resume, command=command)
