@@ -114,3 +114,37 @@ def test_torchrun_two_processes(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     ck = load_checkpoint(tmp_path / "ddp" / "final.pt")
     assert ck["world_size"] == 2 and ck["iteration"] == 3
+
+
+def test_nearest_reconstruction_rewards_spread_samples_and_the_plain_l1_does_not():
+    """The diversity fix: with the plain L1 (eq. 6) two samples sitting on the pair's median score no worse than
+    two samples on the two real motions; the nearest-of-m L1 scores the spread pair 0 and the collapsed one > 0."""
+    from training.gan.losses import mode_seeking_ratio, nearest_reconstruction_loss, reconstruction_loss
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 29, 204, generator=g) * 0.05  # two real motions of one pair
+    xa = torch.tensor([0.5, -0.5])
+    spread_v, spread_a = torch.stack([x[0], x[1]])[:, None].expand(2, 2, 29, 204), xa[:, None].expand(2, 2)
+    med_v, med_a = x.mean(0)[None, None].expand(2, 2, 29, 204), torch.zeros(2, 2)
+    # plain L1, each generated sample against a random real one of the pair (all four combinations on average)
+    plain = lambda v, a: np.mean([float(reconstruction_loss(v[i], a[i], x, xa)) for i in range(2)])  # noqa: E731
+    assert plain(med_v, med_a) <= plain(spread_v, spread_a) + 1e-6
+    assert float(nearest_reconstruction_loss(spread_v, spread_a, x, xa)) == pytest.approx(0.0, abs=1e-7)
+    assert float(nearest_reconstruction_loss(med_v, med_a, x, xa)) > 0.1
+    z1, z2 = torch.randn(2, 128, generator=g), torch.randn(2, 128, generator=g)
+    assert float(mode_seeking_ratio(med_v[0], med_a[0], med_v[1], med_a[1], z1, z2)) == 0.0  # noise ignored
+    assert float(mode_seeking_ratio(x, xa, x.flip(0), xa.flip(0), z1, z2)) > 0.1
+
+
+@pytest.mark.slow
+def test_fine_tune_from_a_checkpoint_with_the_diversity_losses(tmp_path):
+    torch.set_num_threads(1)
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=2)
+    base = train(ts, tmp_path / "base", _cfg(), progress=False)
+    ck = train(ts, tmp_path / "ft", _cfg(iters=2, rec_samples=3, alpha_div=1.0, init=str(base)), progress=False)
+    c = load_checkpoint(ck)
+    assert c["iteration"] == 2 and "init from" in c["train_command"]
+    assert c["config"]["rec_samples"] == 3 and "ms_ratio" in c["history"][-1]
+    zero = train(ts, tmp_path / "z", _cfg(iters=0, init=str(base)), progress=False)  # 0 steps: the base's weights
+    for k, v in load_checkpoint(base)["generator"].items():
+        torch.testing.assert_close(load_checkpoint(zero)["generator"][k], v, rtol=0, atol=0)

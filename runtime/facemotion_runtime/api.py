@@ -87,7 +87,7 @@ class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
     def __init__(self, bundle: ModelBundle, decode_chunk: int | None = None, anchor_neutral: bool = True,
-                 decoder: str | None = None):
+                 decoder: str | None = None, anchor_apex: bool = True):
         self.bundle = bundle
         #: frames per decoder run (default: :func:`decode_chunk_of` the bundle); up to ``threads`` run at once
         self.decode_chunk = max(1, int(decode_chunk or decode_chunk_of(bundle)))
@@ -96,6 +96,10 @@ class FaceMotion:
         #: a transition that ends in "neutral" ends exactly on the face's neutral landmarks: the generated
         #: end's offset is spread linearly over that transition, so drift cannot build up across a sequence
         self.anchor_neutral = bool(anchor_neutral)
+        #: each transition's end lands where its motion lands from the start label's apex: the offset of a
+        #: start that is not that apex (the previous generated end) is removed linearly along the transition,
+        #: so ends that miss their apex do not carry into the next transition (:func:`~.compose.apex_correction`)
+        self.anchor_apex = bool(anchor_apex)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
@@ -175,7 +179,7 @@ class FaceMotion:
         ids = self._label_ids(labels)
         lm = self.face.vertices[self.landmark_indices] if neutral_landmarks is None else neutral_landmarks
         track = compose.compose(self.generator, lm, ids, seed, frames=frames, anchor_neutral=self.anchor_neutral,
-                                **self._compose_args())
+                                anchor_apex=self.anchor_apex, **self._compose_args())
         return track, compose.frame_labels([self.labels[i] for i in ids], frames)
 
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:

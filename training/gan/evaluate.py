@@ -105,7 +105,7 @@ def generators(checkpoint: Path, onnx_path: Path) -> dict[str, GeneratorFn]:
 
 
 def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SAMPLES, seed: int = 0,
-                 anchor_apex: bool = True) -> dict:
+                 anchor_apex: bool = True, compare_unanchored: bool = True) -> dict:
     """All metrics of one rig for each generator path; returns the result record (with per-frame curves)."""
     t0 = time.perf_counter()
     labels, protos, scale = data.train.labels, data.train.prototypes, data.train.neutral_scale_mm
@@ -157,6 +157,12 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
                                   anchor_apex)
             paths[name]["composed_long_error_by_transition_mm"] = by_transition(long)
             paths[name]["curves"]["composed_long"] = long.tolist()
+        if anchor_apex and compare_unanchored:  # the same samples composed as before the apex anchor (drift)
+            free = {key: composed_error(gen, cs, labels, protos, seed * 100000 + off, samples, scale, False)
+                    for key, cs, off in (("composed", data.composed, 5000), ("composed_long", data.composed_long, 7000))
+                    if cs}
+            paths[name]["without_apex_anchor"] = {f"{k}_error_by_transition_mm": by_transition(v) for k, v in free.items()}
+            paths[name]["curves"].update({f"{k}_without_apex_anchor": v.tolist() for k, v in free.items()})
     return {
         "paths": paths, "classification_real_test": real_acc,
         "specificity_real_mm": float(real.mean()) if real is not None else float("nan"),
@@ -168,12 +174,17 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
 
 
 def checkpoint_info(checkpoint: Path) -> dict:
-    """What the report says about a training run."""
+    """What the report says about a training run (and the run it was fine-tuned from, ``init``)."""
     ck = load_checkpoint(checkpoint)
-    return {"train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
-            "train_config": {k: ck["config"][k] for k in ("lr", "batch", "n_critic", "gp_weight", "alpha_adv",
-                                                           "alpha_rec")},
+    keys = ("lr", "batch", "n_critic", "gp_weight", "alpha_adv", "alpha_rec", "alpha_div", "rec_samples", "init")
+    info = {"train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
+            "train_config": {k: ck["config"][k] for k in keys if k in ck["config"]},
             "train_cpu_wall_s": ck.get("wall_time_s")}
+    init = ck["config"].get("init")
+    if init and Path(init).is_file():
+        base = load_checkpoint(init)
+        info["init"] = {"checkpoint": init, "iterations": base.get("iteration"), "cpu_wall_s": base.get("wall_time_s")}
+    return info
 
 
 def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
@@ -203,6 +214,10 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
         for name, p in rec["paths"].items():
             comp = p["curves"][key]
             ax.plot(comp, styles[name], label=PATH_NAMES[name])
+        first = next(iter(rec["paths"].values()))["curves"]
+        if f"{key}_without_apex_anchor" in first:
+            ax.plot(first[f"{key}_without_apex_anchor"], "--", color="grey",
+                    label=f"{PATH_NAMES[next(iter(rec['paths']))]}, without the apex anchor")
         k = (len(comp) - 1) // 29
         for t in range(1, k):
             ax.axvline(29 * t, color="grey", lw=0.8, ls=":")
@@ -216,10 +231,10 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
     return out
 
 
-def write_docs(results: dict, md: Path, command: str, quick: bool) -> None:
-    """docs/gan.md: the Table 5 numbers, plots, commands and wall times."""
+def write_docs(results: dict, md: Path, command: str, quick: bool, sweep: dict | None = None) -> None:
+    """docs/gan.md: the Table 5 numbers, the goals, the drift comparison, the sweep, plots, commands, wall times."""
     md.parent.mkdir(parents=True, exist_ok=True)
-    md.write_text(render(results, command, quick))
+    md.write_text(render(results, command, quick, sweep))
 
 
 def goals(rec: dict, path: str = "onnx_runtime") -> dict:
@@ -277,7 +292,8 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
                                           "checkpoint": str(runs / r / "final.pt"), "anchor_apex": anchor_apex})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
     (json_path.with_name(json_path.stem + "_detail.json")).write_text(json.dumps(results, indent=1) + "\n")
-    write_docs(results, md, command, quick)
+    sweep = json_path.with_name("gan_sweep.json")
+    write_docs(results, md, command, quick, json.loads(sweep.read_text()) if sweep.is_file() and not quick else None)
     return results
 
 
@@ -292,7 +308,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--batch", type=int, default=64, help="batch of such a training run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-anchor-apex", action="store_true",
-                    help="compose without the apex anchor (the drift of the earlier composition, for comparison)")
+                    help="compose without the apex anchor (the composition before issue 14); by default both are "
+                         "measured and the anchored one is the result")
     ap.add_argument("--md", type=Path, default=REPO / "docs" / "gan.md")
     ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "gan.json")
     ap.add_argument("--img-dir", type=Path, default=REPO / "docs" / "img")

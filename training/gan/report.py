@@ -79,7 +79,80 @@ def _f(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
-def render(results: dict, command: str, quick: bool) -> str:
+GOALS = {"diversity_ratio": (">=", 0.7), "specificity_ratio": ("<=", 1.2), "classification_mean": (">=", 0.95),
+         "composed_ratio_3": ("<=", 1.1), "composed_ratio_10": ("<=", 1.1)}
+
+_DRIFT = """\
+**Drift (issue 14, goal 2).** The generator is conditioned on the label pair only: its motion `A -> B` is the
+move from A's apex to a B apex. In a composed sequence transition i starts at the previous generated end,
+which misses its apex; integrated from there, the motion carries that offset into its own end, and the
+offsets add up over the sequence (the composition before this issue: the error grows 1.0 -> 1.2 -> 1.3 mm
+over 3 transitions and about 5x over 10 on `ours`). `facemotion_runtime.compose` now removes each start's
+offset from its label's apex linearly along the transition (`compose.apex_correction`, `anchor_apex=True`,
+the default of `FaceMotion`): the end lands where the same generated motion lands from the apex, i.e. on the
+generator's distribution of B apexes, so the ends keep their diversity but no offset is carried over. A single
+transition from a label's apex (what specificity, diversity and classification score) is unchanged. The
+table gives both compositions on the same generator and samples (runtime path):
+"""
+
+
+def _goals(results: dict) -> list[str]:
+    """The issue's goal numbers per rig (runtime path) with met / missed."""
+    rows = [(rig, r["goals"]) for rig, r in results.items() if "goals" in r]
+    if not rows:
+        return []
+    out = ["", "### Goals (issue 14, ONNX runtime path)", "",
+           "| rig | " + " | ".join(f"{k} (goal {op} {v})" for k, (op, v) in GOALS.items()) + " |",
+           "|---|" + "---|" * len(GOALS)]
+    for rig, g in rows:
+        cells = []
+        for k, (op, v) in GOALS.items():
+            x = g.get(k)
+            ok = x is not None and (x >= v if op == ">=" else x <= v)
+            cells.append("n/a" if x is None else f"{x:.3f} ({'met' if ok else 'missed'})")
+        out.append(f"| {rig} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _drift_table(results: dict) -> list[str]:
+    out = ["| rig | composition | error per transition, 3 transitions (mm) | last/first | "
+           "error per transition, 10 transitions (mm) | last/first |", "|---|---|---|---|---|---|"]
+    for rig, r in results.items():
+        if "skipped" in r:
+            continue
+        m = r["paths"][next(iter(r["paths"]))]
+        for name, src in (("apex anchor (runtime)", m), ("without the apex anchor", m.get("without_apex_anchor"))):
+            if not src:
+                continue
+            a, b = src.get("composed_error_by_transition_mm", []), src.get("composed_long_error_by_transition_mm", [])
+            out.append(f"| {rig} | {name} | {', '.join(_f(x) for x in a)} | {_f(a[-1] / a[0]) if a else 'n/a'} | "
+                       f"{', '.join(_f(x) for x in b)} | {_f(b[-1] / b[0]) if b else 'n/a'} |")
+    return out
+
+
+def _sweep(sweep: dict | None) -> list[str]:
+    """The one-change runs of :mod:`training.gan.sweep` (docs/results/gan_sweep.json)."""
+    if not sweep:
+        return []
+    out = ["## What limits diversity: one-change runs (`python -m training.gan.sweep`)", "",
+           f"Each run fine-tunes the same checkpoint (`{sweep['base']}`, rig `{sweep['rig']}`, training subjects) for "
+           f"{sweep['iters']} iterations with one setting changed, then is scored on the held-out subjects like "
+           f"the evaluation (torch path, {sweep['samples']} samples per pair, a 20-tree classifier, so accuracies "
+           "read lower than the table above; composed without the apex anchor). Numbers: "
+           "`docs/results/gan_sweep.json`.", "",
+           "| run | changed | diversity ratio | specificity ratio | accuracy | composed mm (3 transitions) | "
+           "train wall s |", "|---|---|---|---|---|---|---|"]
+    for name, r in sweep["runs"].items():
+        out.append(f"| {name} | {r['changed'] or '-'} | {_f(r['diversity_ratio'])} | {_f(r['specificity_ratio'])} | "
+                   f"{_f(100 * r['classification_mean'], 1)}% | "
+                   f"{', '.join(_f(x) for x in r['composed_error_by_transition_mm'])} | {_f(r['train_wall_s'], 0)} |")
+    return out + [""] + _SWEEP_NOTE.splitlines() + [""]
+
+
+_SWEEP_NOTE = ""
+
+
+def render(results: dict, command: str, quick: bool, sweep: dict | None = None) -> str:
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
     if quick:
         lines += ["> **Quick run** (synthetic stand-in data, a few iterations): a smoke test of the pipeline, "
@@ -99,13 +172,14 @@ def render(results: dict, command: str, quick: bool) -> str:
                          f"{_f(100 * r['classification_real_test'], 1)}% | {_f(m['specificity_mean_mm'])} | "
                          f"{_f(r['specificity_real_mm'])} | {_f(m['diversity_mm'])} | {_f(r['diversity_real_mm'])} | "
                          f"{comp} |")
+    lines += _goals(results)
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
               "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
               "end in neutral are anchored on the neutral, as `FaceMotion.generate` does. The shipped "
               "`models/generator.onnx` is trained on every subject, so it is not scored on these held-out subjects."]
-    lines += ["", "Goal: accuracy >= 90%, specificity close to the real spread, composed error flat across "
-              "transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
+    lines += ["", "Goals (issue 14): diversity ratio >= 0.7, specificity ratio <= 1.2, accuracy >= 95%, composed "
+              "error last/first <= 1.1 over 3 and over 10 transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
     for rig, r in results.items():
         if "skipped" in r or len(r["paths"]) < 2:
             continue
@@ -120,17 +194,13 @@ def render(results: dict, command: str, quick: bool) -> str:
         m = r["paths"][next(iter(r["paths"]))]
         comp = m["composed_error_by_transition_mm"]
         lines += [f"* **{rig}** ({PATH_NAMES.get(next(iter(r['paths'])))}): accuracy "
-                  f"{'meets' if m['classification_mean'] >= 0.9 else 'misses'} the 90% goal; "
+                  f"{'meets' if m['classification_mean'] >= 0.95 else 'misses'} the 95% goal; "
                   f"specificity is {m['specificity_mean_mm'] / r['specificity_real_mm']:.1f}x the real spread; "
                   f"samples of one pair spread {m['diversity_mm'] / r['diversity_real_mm']:.2f}x as much as the real "
                   f"transitions do; the composed error goes {' -> '.join(_f(x) for x in comp)} mm over the "
-                  f"transitions ({'grows' if comp[-1] > 1.15 * comp[0] else 'stays flat'}, last/first "
+                  f"transitions ({'grows' if comp[-1] > 1.1 * comp[0] else 'stays flat'}, last/first "
                   f"{comp[-1] / comp[0]:.2f}).", ""]
-    lines += ["Where the composed error grows, the likely cause is drift: each transition starts from the previous generated "
-              "end, so an end configuration that misses the target apex carries into the next transition "
-              "(see the curves: the error rises within a transition and does not fall back at the seams). "
-              "An earlier 14-minute run with the paper's lr 1e-4 / batch 128 reached only ~300 iterations on "
-              "this shared CPU and was far from converged, hence the settings below.", ""]
+    lines += _DRIFT.splitlines() + _drift_table(results) + [""]
     for rig, r in results.items():
         if "skipped" in r:
             continue
@@ -140,7 +210,9 @@ def render(results: dict, command: str, quick: bool) -> str:
                   f"transition, left out of specificity), {r['samples_per_pair']} samples each",
                   f"* training: `{r['train_command']}`: {r['train_iterations']} iterations, "
                   f"{_f(r['train_cpu_wall_s'], 0)} s CPU wall time (1 thread, shared 2-core machine); "
-                  f"config {r.get('train_config')}",
+                  f"config {r.get('train_config')}"
+                  + (f"; fine-tuned from `{r['init']['checkpoint']}` ({r['init']['iterations']} iterations, "
+                     f"{_f(r['init']['cpu_wall_s'], 0)} s)" if r.get("init") else ""),
                   f"* ONNX export: `{r.get('onnx')}`",
                   f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s for both generators "
                   f"(data {_f(r.get('data_wall_s'), 0)} s)", ""]
@@ -148,7 +220,7 @@ def render(results: dict, command: str, quick: bool) -> str:
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
         lines.append("")
-    lines += [_METHOD, _API, _METRICS, "## Reproduce", "",
+    lines += _sweep(sweep) + [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
               "--iters N --batch 64 --lr 5e-4 --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", "",

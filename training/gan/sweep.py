@@ -8,7 +8,7 @@ samples to the pair's mean; ``alpha_div``: a mode-seeking term that makes the ge
 ``rec_samples``: the L1 against the nearest of several samples instead of one;
 the control continues unchanged: training length), then is scored through the runtime composition on the
 held-out subjects (:func:`training.gan.evaluate.evaluate_rig`, torch path, fewer samples). The base itself
-is scored too. Writes ``docs/results/gan_sweep.json`` (numbers from this script only).
+is scored too (composed errors without the apex anchor, ``anchor_apex=False``). Writes ``docs/results/gan_sweep.json`` (numbers from this script only).
 """
 
 from __future__ import annotations
@@ -36,7 +36,9 @@ VARIANTS = {
 
 
 def score(data, checkpoint: Path, samples: int) -> dict:
-    rec = evaluate_rig(data, {"torch": torch_callable(load_generator(load_checkpoint(checkpoint)))}, samples=samples)
+    # composed without the apex anchor: the training variants compared on the composition they were first scored on
+    rec = evaluate_rig(data, {"torch": torch_callable(load_generator(load_checkpoint(checkpoint)))}, samples=samples,
+                       anchor_apex=False, compare_unanchored=False)
     m = rec["paths"]["torch"]
     return {"diversity_ratio": m["diversity_mm"] / rec["diversity_real_mm"],
             "specificity_ratio": m["specificity_mean_mm"] / rec["specificity_real_mm"],
@@ -61,9 +63,14 @@ def main(argv: list[str] | None = None) -> None:
     base = load_checkpoint(args.base)["config"]
     results = {"rig": args.rig, "base": str(args.base), "iters": args.iters, "samples": args.samples,
                "base_config": base, "runs": {}}
-    t0 = time.perf_counter()
-    results["runs"]["base"] = {"changed": {}, "train_wall_s": 0.0, **score(data, args.base, args.samples)}
-    print("base", results["runs"]["base"], flush=True)
+    if args.json.is_file():  # add to an earlier sweep of the same base (same settings)
+        old = json.loads(args.json.read_text())
+        if all(old.get(k) == results[k] for k in ("rig", "base", "iters", "samples")):
+            results = old
+    t0 = time.perf_counter() - results.get("wall_s", 0.0)
+    if "base" not in results["runs"]:
+        results["runs"]["base"] = {"changed": {}, "train_wall_s": 0.0, **score(data, args.base, args.samples)}
+        print("base", results["runs"]["base"], flush=True)
     for name in args.variants.split(","):
         change = VARIANTS[name]
         cfg = TrainConfig(iters=args.iters, batch=base["batch"], lr=base["lr"], seed=1,
