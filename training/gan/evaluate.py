@@ -231,10 +231,12 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
     return out
 
 
-def write_docs(results: dict, md: Path, command: str, quick: bool, sweep: dict | None = None) -> None:
-    """docs/gan.md: the Table 5 numbers, the goals, the drift comparison, the sweep, plots, commands, wall times."""
+def write_docs(results: dict, md: Path, command: str, quick: bool, sweep: dict | None = None,
+               before: dict | None = None) -> None:
+    """docs/gan.md: the Table 5 numbers, the goals (and those of an earlier generator, ``before``: the JSON of an
+    evaluation with ``--json docs/results/gan_before.json``), the drift comparison, the sweep, plots, wall times."""
     md.parent.mkdir(parents=True, exist_ok=True)
-    md.write_text(render(results, command, quick, sweep))
+    md.write_text(render(results, command, quick, sweep, before))
 
 
 def goals(rec: dict, path: str = "onnx_runtime") -> dict:
@@ -292,8 +294,12 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
                                           "checkpoint": str(runs / r / "final.pt"), "anchor_apex": anchor_apex})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
     (json_path.with_name(json_path.stem + "_detail.json")).write_text(json.dumps(results, indent=1) + "\n")
-    sweep = json_path.with_name("gan_sweep.json")
-    write_docs(results, md, command, quick, json.loads(sweep.read_text()) if sweep.is_file() and not quick else None)
+    extra = {}
+    for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json")):
+        f = json_path.with_name(name)
+        if f.is_file() and not quick and f != json_path:
+            extra[key] = json.loads(f.read_text())
+    write_docs(results, md, command, quick, **extra)
     return results
 
 

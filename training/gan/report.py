@@ -24,7 +24,13 @@ _METHOD = """\
   The amplitude is therefore trained adversarially (critic input) **and** by the L1 term.
 * **Losses**: WGAN-GP, lambda = 10 on interpolates in the tangent space (and amplitude), n_critic = 5;
   generator `1 * L_adv + 10 * L_r`, L_r = L1 between a generated sample and a real one of the same label
-  pair in the tangent space (+ its log-amplitude). Adam betas (0.5, 0.9). The paper's lr 1e-4 and batch
+  pair in the tangent space (+ its log-amplitude): the paper's loss. Its optimum maps every noise to the
+  pair's median, so it pulls the samples together. Two options (issue 14): `--rec-samples m` makes L_r the
+  L1 of each real sample to the *nearest* of m generated samples of its pair (`losses.nearest_reconstruction_loss`,
+  IMLE-style: for every real motion some noise has to land near it, so the samples spread over the real
+  ones), and `--alpha-div w` adds MSGAN's mode-seeking term `w / ratio` (`losses.mode_seeking_ratio`, sample
+  distance per noise distance). `--alpha-rec` sets the L1 weight, `--init CKPT` fine-tunes a checkpoint.
+  Adam betas (0.5, 0.9). The paper's lr 1e-4 and batch
   128 are the `TrainConfig` defaults; the runs below say what they used (on this shared 2-core CPU a 15-minute
   run only reaches a few hundred iterations, so they use lr 5e-4 and batch 64 to get more, faster, steps).
 * Sized for CPU: the generator is ~0.22 M parameters (< 1 MB ONNX); one training iteration (5 critic + 1
@@ -39,12 +45,15 @@ _API = """\
 
 * `training.gan.train.train(data, out, cfg=TrainConfig(), resume=False) -> Path` (final.pt);
   CLI `python -m training.gan.train --transitions X.npz --out DIR [--iters --batch --lr --seed --resume
-  --max-minutes]`, unchanged under `torchrun --nproc_per_node K`.
+  --max-minutes --alpha-rec --alpha-div --rec-samples --init CKPT]`, unchanged under `torchrun --nproc_per_node K`.
+* `python -m training.gan.sweep --rig R --base CKPT --iters N [--variants control,rec1,rec0,ms1,nearest4,nearest8]`:
+  the one-change runs (`docs/results/gan_sweep.json`).
 * `training.gan.train.load_generator(checkpoint) -> nn.Module` with the ONNX contract
   `forward(z f32 (B,128), start i64 (B,), end i64 (B,)) -> (srvf f32 (B,29,68,3) unit, amplitude f32 (B,))`
   (`exp_p` inside, `p` a buffer); exports with `torch.onnx.export(..., dynamo=False, opset_version=17)`.
 * `facemotion_runtime.compose` (numpy, what `FaceMotion.generate` runs): `compose(gen, neutral, sequence, seed,
-  labels, prototypes, count=None, frames=30, start=None, anchor_neutral=True)`, `transition(...)`,
+  labels, prototypes, count=None, frames=30, start=None, anchor_neutral=True, anchor_apex=True)`,
+  `apex_correction(track, apex)`, `transition(...)`,
   `interpolate(gen, neutral, pair_a, pair_b, seed, ...)` (two label pairs), `interpolate_seeds(gen, neutral,
   start, end, seed_a, seed_b, ...)` (two seeds of one pair), `noise`, `start_landmarks`, `onnx_callable(session)`,
   on top of any generator callable `(z, start, end) -> (unit srvf, amplitude)`;
@@ -68,8 +77,10 @@ exist as the synthesiser's ground truth). The split is by subject (the last 3 of
 * **Classification**: random forest (200 trees) on the flattened displacement tracks (every 3rd frame) of the
   training transitions, 156 pair classes; accuracy on the generated samples per pair, averaged. Its
   accuracy on the real held-out transitions is given for reference.
-* **Composed**: 5 sequences A->B->C->D x 3 held-out subjects x 64 samples, each transition starting from
-  the last generated frame; error per frame against the synthesiser's apex-to-apex transitions.
+* **Composed**: 5 sequences A->B->C->D and 5 of 10 transitions, x 3 held-out subjects x 64 samples, each
+  transition starting from the last generated frame (runtime composition, apex anchor on; also without it for
+  the drift table); error per frame against the synthesiser's apex-to-apex transitions;
+  `composed_ratio_3` / `composed_ratio_10` = error of the last transition / error of the first.
 * **Diversity**: mean pairwise distance of the 64 samples of a pair; *real*: of all real transitions of the
   pair (all subjects).
 """
@@ -98,7 +109,7 @@ table gives both compositions on the same generator and samples (runtime path):
 
 def _goals(results: dict) -> list[str]:
     """The issue's goal numbers per rig (runtime path) with met / missed."""
-    rows = [(rig, r["goals"]) for rig, r in results.items() if "goals" in r]
+    rows = [(rig, r["goals"]) for rig, r in results.items() if r.get("goals")]
     if not rows:
         return []
     out = ["", "### Goals (issue 14, ONNX runtime path)", "",
@@ -149,10 +160,18 @@ def _sweep(sweep: dict | None) -> list[str]:
     return out + [""] + _SWEEP_NOTE.splitlines() + [""]
 
 
-_SWEEP_NOTE = ""
+_SWEEP_NOTE = """\
+Reading: continuing the paper's loss (`control`) hardly moves diversity, so training length is not what
+keeps the samples together. Lowering the L1 weight (`rec1`, `rec0`) spreads the samples, and with the L1 gone the
+critic alone lets them drift away from the real motions (specificity and accuracy collapse): the L1 term is
+what holds them near the data *and* what pulls them to the pair's median. The mode-seeking term (`ms1`)
+spreads them with the L1 weight unchanged, so the generator was also partly ignoring its noise. The
+nearest-of-m L1 (`nearest4`, `nearest8`) buys diversity at the smallest cost in specificity per unit of
+diversity gained, and was used for the full runs. Every change that raised diversity also raised
+specificity in these short runs."""
 
 
-def render(results: dict, command: str, quick: bool, sweep: dict | None = None) -> str:
+def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None) -> str:
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
     if quick:
         lines += ["> **Quick run** (synthetic stand-in data, a few iterations): a smoke test of the pipeline, "
@@ -173,6 +192,11 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None) 
                          f"{_f(r['specificity_real_mm'])} | {_f(m['diversity_mm'])} | {_f(r['diversity_real_mm'])} | "
                          f"{comp} |")
     lines += _goals(results)
+    if before:
+        lines += ["", "The generators before issue 14's training change (the same checkpoints as the earlier table, "
+                  "`docs/results/gan_before.json`), scored by the same evaluation, i.e. with the apex anchor:", ""]
+        lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
+                         if "skipped" not in r})[3:]
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
               "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
