@@ -284,16 +284,21 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
         rec["data_wall_s"] = time.perf_counter() - t0 - rec["eval_wall_s"]
         rec["images"] = [str(p.relative_to(img_dir.parent.parent)) if p.is_relative_to(img_dir.parent.parent)
                          else str(p) for p in plot(rec, rig, img_dir)]
+        rec["evaluate_command"], rec["checkpoint"] = command, str(ckpt)
         results[rig] = rec
     json_path.parent.mkdir(parents=True, exist_ok=True)
+    detail = json_path.with_name(json_path.stem + "_detail.json")
+    if not quick and detail.is_file():  # rigs not evaluated this time keep their earlier records
+        earlier = json.loads(detail.read_text())
+        results = {**{r: v for r, v in earlier.items() if r not in results and "goals" in v}, **results}
     keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
             "composed_long_error_by_transition_mm", "diversity_mm")
     real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
     json_path.write_text(json.dumps({r: ({**v["goals"], **{k: v[k] for k in real},
                                           **{p: {k: m[k] for k in keys if k in m} for p, m in v["paths"].items()},
-                                          "checkpoint": str(runs / r / "final.pt"), "anchor_apex": anchor_apex})
+                                          "checkpoint": v.get("checkpoint"), "anchor_apex": v.get("anchor_apex")})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
-    (json_path.with_name(json_path.stem + "_detail.json")).write_text(json.dumps(results, indent=1) + "\n")
+    detail.write_text(json.dumps(results, indent=1) + "\n")
     extra = {}
     for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json")):
         f = json_path.with_name(name)

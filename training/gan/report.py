@@ -238,6 +238,7 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   + (f"; fine-tuned from `{r['init']['checkpoint']}` ({r['init']['iterations']} iterations, "
                      f"{_f(r['init']['cpu_wall_s'], 0)} s)" if r.get("init") else ""),
                   f"* ONNX export: `{r.get('onnx')}`",
+                  f"* evaluated by: `{r.get('evaluate_command', command)}`",
                   f"* evaluation wall time: {_f(r['eval_wall_s'], 0)} s for both generators "
                   f"(data {_f(r.get('data_wall_s'), 0)} s)", ""]
         for img in r.get("images", []):
