@@ -97,8 +97,8 @@ _DRIFT = """\
 **Drift (issue 14, goal 2).** The generator is conditioned on the label pair only: its motion `A -> B` is the
 move from A's apex to a B apex. In a composed sequence transition i starts at the previous generated end,
 which misses its apex; integrated from there, the motion carries that offset into its own end, and the
-offsets add up over the sequence (the composition before this issue: the error grows 1.0 -> 1.2 -> 1.3 mm
-over 3 transitions and about 5x over 10 on `ours`). `facemotion_runtime.compose` now removes each start's
+offsets add up over the sequence (rows "without the apex anchor" below: the composition before this issue,
+whose error grows from transition to transition). `facemotion_runtime.compose` now removes each start's
 offset from its label's apex linearly along the transition (`compose.apex_correction`, `anchor_apex=True`,
 the default of `FaceMotion`): the end lands where the same generated motion lands from the apex, i.e. on the
 generator's distribution of B apexes, so the ends keep their diversity but no offset is carried over. A single
