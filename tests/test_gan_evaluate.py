@@ -80,7 +80,8 @@ def test_quick_evaluation_end_to_end(tmp_path):
     rec = json.loads(js.read_text())["synthetic"]
     assert set(rec) == {"classification_real_test", "specificity_real_mm", "diversity_real_mm", "onnx_runtime",
                         "torch_checkpoint", "diversity_ratio", "specificity_ratio", "classification_mean",
-                        "composed_ratio_3", "composed_ratio_10", "checkpoint", "anchor_apex"}
+                        "composed_ratio_3", "composed_ratio_10", "composed_ratio_10_last_to_second", "checkpoint",
+                        "anchor_apex"}
     for path in ("onnx_runtime", "torch_checkpoint"):
         res = rec[path]
         assert set(res) == {"classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
@@ -95,6 +96,7 @@ def test_quick_evaluation_end_to_end(tmp_path):
     assert rec["classification_mean"] == run["classification_mean"]
     long = run["composed_long_error_by_transition_mm"]
     assert rec["composed_ratio_10"] == pytest.approx(long[-1] / long[0])
+    assert rec["composed_ratio_10_last_to_second"] == pytest.approx(long[-1] / long[1])
     # the ONNX export and its checkpoint score alike through the same numpy composition
     for k in ("specificity_mean_mm", "diversity_mm"):
         assert rec["onnx_runtime"][k] == pytest.approx(rec["torch_checkpoint"][k], rel=1e-4)

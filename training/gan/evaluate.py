@@ -249,6 +249,9 @@ def goals(rec: dict, path: str = "onnx_runtime") -> dict:
                       ("composed_long_error_by_transition_mm", "composed_ratio_10")):
         if key in m:
             out[name] = m[key][-1] / m[key][0]
+    if "composed_long_error_by_transition_mm" in m:  # both transitions start on a generated end (the first on truth)
+        long = m["composed_long_error_by_transition_mm"]
+        out["composed_ratio_10_last_to_second"] = long[-1] / long[1]
     return out
 
 
@@ -294,6 +297,9 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
     keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
             "composed_long_error_by_transition_mm", "diversity_mm")
     real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
+    for v in results.values():
+        if "paths" in v:
+            v["goals"] = goals(v)
     json_path.write_text(json.dumps({r: ({**v["goals"], **{k: v[k] for k in real},
                                           **{p: {k: m[k] for k in keys if k in m} for p, m in v["paths"].items()},
                                           "checkpoint": v.get("checkpoint"), "anchor_apex": v.get("anchor_apex")})

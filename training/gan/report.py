@@ -80,7 +80,10 @@ exist as the synthesiser's ground truth). The split is by subject (the last 3 of
 * **Composed**: 5 sequences A->B->C->D and 5 of 10 transitions, x 3 held-out subjects x 64 samples, each
   transition starting from the last generated frame (runtime composition, apex anchor on; also without it for
   the drift table); error per frame against the synthesiser's apex-to-apex transitions;
-  `composed_ratio_3` / `composed_ratio_10` = error of the last transition / error of the first.
+  `composed_ratio_3` / `composed_ratio_10` = error of the last transition / error of the first. The first
+  transition starts on the ground truth (zero error at its first frame), every later one on a generated end,
+  so even without drift the first reads lower; `composed_ratio_10_last_to_second` compares two transitions
+  that both start on a generated end.
 * **Diversity**: mean pairwise distance of the 64 samples of a pair; *real*: of all real transitions of the
   pair (all subjects).
 """
