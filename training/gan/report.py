@@ -163,6 +163,20 @@ def _sweep(sweep: dict | None) -> list[str]:
     return out + [""] + _SWEEP_NOTE.splitlines() + [""]
 
 
+_LEFT = """\
+**What the goals ask and what limits them.** Specificity compares every generated sample with its nearest
+*held-out* transition of the pair (3 subjects), the real spread each held-out transition with its nearest
+other real one (all 12 subjects); and every generated transition starts on the label's prototype (the mean
+training apex) on the reference face, while each subject starts on its own apex. The first frame alone
+therefore sits above the real spread (below). In the one-change runs every loss change that spread the samples
+raised specificity and lowered the accuracy of the pair classifier; the diversity and specificity goals pull
+against each other on this data. Over 10 transitions, the per-transition error with the apex anchor no longer
+grows after the second transition, but the first transition starts on the ground truth, so last/first stays
+above 1 (`composed_ratio_10_last_to_second` in `docs/results/gan.json` compares two transitions that both
+start on a generated end); the 7th transition is the hardest of the ten (the spike in the plot)
+with or without the anchor."""
+
+
 _SWEEP_NOTE = """\
 Reading: continuing the paper's loss (`control`) hardly moves diversity, so training length is not what
 keeps the samples together. Lowering the L1 weight (`rec1`, `rec0`) spreads the samples, and with the L1 gone the
@@ -227,7 +241,14 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   f"transitions do; the composed error goes {' -> '.join(_f(x) for x in comp)} mm over the "
                   f"transitions ({'grows' if comp[-1] > 1.1 * comp[0] else 'stays flat'}, last/first "
                   f"{comp[-1] / comp[0]:.2f}).", ""]
-    lines += _DRIFT.splitlines() + _drift_table(results) + [""]
+    lines += _DRIFT.splitlines() + [""] + _drift_table(results) + [""] + _LEFT.splitlines() + [""]
+    for rig, r in results.items():
+        if "skipped" in r or not r.get("specificity_real_curve"):
+            continue
+        m = r["paths"][next(iter(r["paths"]))]
+        spec, real = m["curves"]["specificity"], r["specificity_real_curve"]
+        lines += [f"* **{rig}**: specificity / real spread at frame 0 (every generated sample on the prototype "
+                  f"start) {spec[0] / real[0]:.2f}, at the last frame {spec[-1] / real[-1]:.2f}.", ""]
     for rig, r in results.items():
         if "skipped" in r:
             continue
