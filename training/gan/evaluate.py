@@ -305,13 +305,18 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
                                           "checkpoint": v.get("checkpoint"), "anchor_apex": v.get("anchor_apex")})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
     detail.write_text(json.dumps(results, indent=1) + "\n")
+    render_docs(results, md, json_path, command, quick)
+    return results
+
+
+def render_docs(results: dict, md: Path, json_path: Path, command: str, quick: bool = False) -> None:
+    """``md`` from the results, with the sweep and the earlier generators' goals where their JSON files exist."""
     extra = {}
     for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json")):
         f = json_path.with_name(name)
         if f.is_file() and not quick and f != json_path:
             extra[key] = json.loads(f.read_text())
     write_docs(results, md, command, quick, **extra)
-    return results
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -330,8 +335,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--md", type=Path, default=REPO / "docs" / "gan.md")
     ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "gan.json")
     ap.add_argument("--img-dir", type=Path, default=REPO / "docs" / "img")
+    ap.add_argument("--render-only", action="store_true",
+                    help="only re-render --md from the JSON files of earlier evaluations (nothing is measured)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    if args.render_only:
+        detail = args.json.with_name(args.json.stem + "_detail.json")
+        render_docs(json.loads(detail.read_text()), args.md, args.json, "python -m training.gan.evaluate (per rig below)")
+        return
     rigs = ["synthetic"] if args.quick else [r for r in args.rigs.split(",") if r]
     runs = args.runs or (cache_root() / ("quick" if args.quick else ""))
     iters = args.iters if args.iters is not None else (15 if args.quick else 2200)

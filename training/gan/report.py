@@ -210,8 +210,10 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                          f"{comp} |")
     lines += _goals(results)
     if before:
-        lines += ["", "The generators before issue 14's training change (the same checkpoints as the earlier table, "
-                  "`docs/results/gan_before.json`), scored by the same evaluation, i.e. with the apex anchor:", ""]
+        ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in before.values() if "skipped" not in r)
+        lines += ["", "The generators before issue 14's training change (the paper's loss, 2,200 iterations: "
+                  f"{ckpts}; `docs/results/gan_before.json`), scored by the same evaluation, with the apex anchor: "
+                  "what the composition alone changes.", ""]
         lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
                          if "skipped" not in r})[3:]
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
