@@ -170,11 +170,14 @@ other real one (all 12 subjects); and every generated transition starts on the l
 training apex) on the reference face, while each subject starts on its own apex. The first frame alone
 therefore sits above the real spread (below). In the one-change runs every loss change that spread the samples
 raised specificity and lowered the accuracy of the pair classifier; the diversity and specificity goals pull
-against each other on this data. Over 10 transitions, the per-transition error with the apex anchor no longer
-grows after the second transition, but the first transition starts on the ground truth, so last/first stays
-above 1 (`composed_ratio_10_last_to_second` in `docs/results/gan.json` compares two transitions that both
-start on a generated end); the 7th transition is the hardest of the ten (the spike in the plot)
-with or without the anchor."""
+against each other on this data. Over 10 transitions the apex anchor stops the growth (drift table), but
+the first transition starts on the ground truth and every later one on a generated end, which misses the
+subject's true apex by the sample's spread: the more diverse the ends, the higher every later transition
+reads against the one ground truth, so last/first can sit above 1 without any drift (the earlier, less
+diverse generators meet the composed goals with the anchor, the fine-tuned ones not quite;
+`composed_ratio_10_last_to_second` in `docs/results/gan.json` compares two transitions that both start on a
+generated end). The 7th transition is the hardest of the ten (the spike in the plot) with or without the
+anchor."""
 
 
 _SWEEP_NOTE = """\
