@@ -259,8 +259,9 @@ class LinearDecoder(Decoder):
         if self.landmark_fit is not None:
             deltas = self.rig.deltas
             if self._gram_fit is None:  # (K * 3, free): sum_v W[v, k] D[s, v, xyz]
-                g = np.einsum("vk,svc->kcs", self.landmark_fit.weights.astype(np.float64), deltas[solver.free])
-                self._gram_fit = g.reshape(-1, g.shape[-1])
+                free = deltas[solver.free]  # (F, N, 3); one GEMM (an einsum here took 0.3 s of the first run)
+                g = self.landmark_fit.weights.T.astype(np.float64) @ free.transpose(1, 0, 2).reshape(free.shape[1], -1)
+                self._gram_fit = g.reshape(-1, len(free), 3).transpose(0, 2, 1).reshape(-1, len(free))
             raw = (c @ deltas[:, self.landmarks].reshape(len(deltas), -1).astype(np.float64))
             r = np.asarray(landmark_displacement, np.float64).reshape(len(c), -1) - raw
             rhs = rhs + r @ self._gram_fit
