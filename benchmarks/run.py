@@ -118,9 +118,12 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     for role, st in roles.items():
         iso = out["isolated"][st.face.name]
         best = min((g for g in iso if g != "legacy_pools"), key=lambda g: iso[g]["1"]["median_ms"])
-        by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, "graph": "shipped",
-                         "1": iso["shipped"]["1"]["median_ms"], "default": iso["shipped"][str(cpus)]["median_ms"]
-                         if str(cpus) in iso["shipped"] else None, "fastest_graph": best,
+        # the bundled face: its bundle as it ships (its default decoder kind); the S2D-Dec faces: the graph
+        # export.export_decoder writes today (``fused``)
+        g = "fused" if "fused" in iso and st is not main else "shipped"
+        by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, "graph": g,
+                         "1": iso[g]["1"]["median_ms"], "default": iso[g][str(cpus)]["median_ms"]
+                         if str(cpus) in iso[g] else None, "fastest_graph": best,
                          "fastest_1": iso[best]["1"]["median_ms"]}
     out["transition_ms_by_face"] = by_face
     out["threads_speedup_by_graph"] = {k: speedups(v) for k, v in out["isolated"].items()}
