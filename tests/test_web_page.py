@@ -44,7 +44,10 @@ def test_exported_arrays_reproduce_the_runtime(fm):
     ld = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
     coeff = ld.reshape(len(ld), -1) @ a["linear_map"]
     dense = fm.decode(ld)
-    assert np.abs(coeff @ a["shapes"] - dense.reshape(len(ld), -1)).max() < 1e-3
+    assert meta["landmark_fit"] and a["spread"].shape == (68, len(fm.face.vertices))
+    spread = np.einsum("kv,tkc->tvc", a["spread"], ld).reshape(len(ld), -1)  # W x (the landmark fit)
+    assert np.abs(coeff @ a["shapes"] + spread - dense.reshape(len(ld), -1)).max() < 1e-3
+    assert np.abs(dense[:, fm.landmark_indices] - ld).max() < 1e-3  # the page's frames are landmark-exact too
     assert np.array_equal(a["noise"][7, :3], compose.noise(7, 3))  # numpy's draws: a seed's first rows
     assert np.array_equal(a["noise"][0, :1], compose.noise(0, 1))
 
@@ -60,7 +63,10 @@ def test_exported_weight_system_gives_the_runtime_weights(kind):
     ld = (track - fm.face.vertices[fm.landmark_indices]).astype(np.float32)
     x = ld.reshape(len(ld), -1) @ a["linear_map"] if meta["weights_from"] == "coefficients" else ld.reshape(len(ld), -1)
     w = np.zeros((len(ld), 52))
-    w[:, a["weights_free"]] = solve_box_qp(a["weights_gram"], x.astype(np.float64) @ a["weights_rhs"])
+    rhs = x.astype(np.float64) @ a["weights_rhs"]
+    if "weights_rhs_landmarks" in a:  # the linear kind's landmark fit
+        rhs = rhs + ld.reshape(len(ld), -1).astype(np.float64) @ a["weights_rhs_landmarks"]
+    w[:, a["weights_free"]] = solve_box_qp(a["weights_gram"], rhs)
     assert meta["weights_from"] == ("landmarks" if kind == "rig" else "coefficients")
     assert np.abs(w - fm.blendshapes(ld)).max() < 1e-5
     if kind == "rig":
@@ -73,13 +79,19 @@ def test_decode_graph_is_valid_onnx_and_computes_the_frames(fm):
     import onnxruntime as ort
 
     _, a = web_arrays(fm)
-    data = decode_graph_bytes(*a["shapes"].shape)
-    onnx.checker.check_model(onnx.load_from_string(data), full_check=True)
-    sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
     c = np.random.default_rng(0).normal(size=(5, 52)).astype(np.float32)
-    v = sess.run(None, {"coefficients": c, "shapes": a["shapes"], "neutral": a["neutral"].reshape(1, -1)})[0]
-    ref = fm.decoder.rig.evaluate(c).reshape(5, -1) + a["neutral"].reshape(1, -1)
-    assert v.shape == (5, a["shapes"].shape[1]) and np.abs(v - ref).max() < 1e-3
+    x = np.random.default_rng(1).normal(size=(5, 68, 3)).astype(np.float32)
+    feeds = {"coefficients": c, "shapes": a["shapes"], "neutral": a["neutral"].reshape(1, -1)}
+    for fit in (False, True):  # without and with the landmark fit's spread (the shipped linear kind has one)
+        data = decode_graph_bytes(*a["shapes"].shape, 68 if fit else None)
+        onnx.checker.check_model(onnx.load_from_string(data), full_check=True)
+        sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+        extra = {"landmarks": np.ascontiguousarray(x.transpose(0, 2, 1)), "spread": a["spread"]} if fit else {}
+        v = sess.run(None, feeds | extra)[0]
+        ref = c @ a["shapes"] + a["neutral"].reshape(1, -1)
+        if fit:
+            ref = ref + np.einsum("kv,tkc->tvc", a["spread"], x).reshape(5, -1)
+        assert v.shape == (5, a["shapes"].shape[1]) and np.abs(v - ref).max() < 1e-3
 
 
 def _has_modules() -> bool:
@@ -230,17 +242,20 @@ def test_page_downloads_parse_as_the_runtime_files(page, tmp_path):
 
 
 def test_page_glb_reads_back_as_the_frames(fm, page, tmp_path):
-    """The page's GLB (52 ARKit shapes + coefficient animation, metres) replays the page's dense frames."""
+    """The page's GLB (52 ARKit shapes + weights animation, metres): with the linear kind's landmark fit, the
+    ARKit shapes driven by the page's ARKit weights (as the runtime's arkit-glb), else the decoder's own frames."""
     from facemotion_runtime.gltf_read import read_glb
 
     result, _, _ = page
     path = tmp_path / "page.glb"
     path.write_bytes(base64.b64decode(result["generated"]["glb"]))
     glb = read_glb(path)
-    page_frames = web_page.page_arrays(result["generated"], len(fm.face.vertices))["vertices"]
+    page = web_page.page_arrays(result["generated"], len(fm.face.vertices))
     frames = glb.frames() * 1e3
-    assert frames.shape == page_frames.shape
-    assert np.abs(frames - page_frames).max() < 1e-3
+    rig = fm.decoder.rig
+    expected = rig.evaluate(page["weights"].astype(np.float32)) + fm.face.vertices.astype(np.float32)
+    assert frames.shape == page["vertices"].shape == expected.shape
+    assert np.abs(frames - expected).max() < 1e-3
     assert np.allclose(glb.times[:-1], np.arange(len(frames)) / 30.0, atol=1e-6)
 
 
@@ -293,3 +308,20 @@ def test_page_runs_single_threaded_without_isolation(fm, site, tmp_path):
     got = web_page.compare(web_page.page_arrays(result["generated"], len(fm.face.vertices)),
                            web_page.python_reference(fm, z))
     assert got["landmark_max_abs_mm"] < LANDMARK_TOL_MM and got["dense_max_abs_mm"] < DENSE_TOL_MM
+
+
+def test_page_chains_transitions_as_python_does(fm, site, tmp_path):
+    """Three transitions through non-neutral labels: the port's apex correction and neutral anchor match compose."""
+    why = web_page.missing_tools()
+    if why:
+        pytest.skip(f"cannot run the page in a browser here: {why}")
+    labels = ["neutral", "mouth_open", "high_smile", "neutral"]
+    job, z = web_page.parity_job(fm, seed=2, labels=labels)
+    job.update(motions=web_page.motions_job(fm, z, labels=labels))
+    result = web_page.run_page(job, tmp_path, site=site)
+    ref = web_page.port_reference(fm, z, labels=labels)
+    track = np.frombuffer(base64.b64decode(result["port_track"])).reshape(ref.shape)
+    assert ref.shape[0] == 3 * 29 + 1 and np.abs(track - ref).max() < 1e-9
+    diff = web_page.compare(web_page.page_arrays(result["generated"], len(fm.face.vertices)),
+                            web_page.python_reference(fm, z, labels=labels))
+    assert diff["landmark_max_abs_mm"] < LANDMARK_TOL_MM and diff["dense_max_abs_mm"] < DENSE_TOL_MM, diff

@@ -15,6 +15,10 @@ the decoder and everything around the generator as little-endian typed arrays in
   coefficients (52,), ``"landmarks"``: the landmark displacement (204,)); ``weights_gram`` is its ``G`` over
   the ``weights_free`` unknowns, the box ``[weights_lo, weights_hi]`` (the same normal equations
   :mod:`.decoders` solves);
+* with a landmark fit (the ``linear`` kind, :mod:`.landmark_fit`): ``shapes`` are the corrected shapes ``D'``,
+  ``spread`` (68, N) the fit's weights transposed and ``weights_rhs_landmarks`` (204, free) the landmark
+  displacement's part of ``A^T b``, so dense = ``c D' + W x`` exactly as :class:`~.decoders.LinearDecoder`;
+  ``arkit_shapes`` (52, N*3) the rig's own shapes, which the page's GLB download animates with the ARKit weights;
 * ``decode.onnx`` (:mod:`.web_graph`): ``coefficients @ shapes + neutral``, the dense frames as onnxruntime-web
   runs them (the page can also do the same product in JavaScript, ``decode: "js"``);
 * ``noise`` (seeds, transitions, latent) float32: numpy's :func:`~.compose.noise` of seeds
@@ -57,7 +61,19 @@ def _weights_system(decoder) -> tuple[str, np.ndarray, object]:
         return "landmarks", solver.design, solver
     solver = decoder.dense_solver()
     flat = decoder.rig.flat.astype(np.float64)
-    return "coefficients", flat @ flat[solver.free].T, solver  # the dense output is c @ D (decoders.py)
+    rhs = flat @ flat[solver.free].T  # the dense output is c @ D (decoders.py)
+    fit = getattr(decoder, "landmark_fit", None)
+    if fit is not None:  # c D + W (x - c D[lm]): A^T b = c (G - D_lm G_fit) + x G_fit (LinearDecoder.blendshapes)
+        gram_fit = _landmark_gram(decoder, solver)
+        d_lm = decoder.rig.deltas[:, decoder.landmarks].reshape(len(decoder.rig.deltas), -1).astype(np.float64)
+        rhs = rhs - d_lm @ gram_fit
+    return "coefficients", rhs, solver
+
+
+def _landmark_gram(decoder, solver) -> np.ndarray:
+    """(K * 3, free) ``G_fit``: the landmark displacement's part of ``A^T b`` with a landmark fit."""
+    decoder.blendshapes(np.zeros((1, len(decoder.landmarks), 3), np.float32), None)  # builds decoder._gram_fit
+    return np.asarray(decoder._gram_fit, np.float64)
 
 
 def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOISE_TRANSITIONS) -> tuple[dict, dict]:
@@ -69,12 +85,13 @@ def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOIS
     gc = fm.bundle.generator_contract
     frames = int(fm.bundle.manifest["files"][GENERATOR_FILE].get("metadata", {}).get("frames", 30))
     weights_from, rhs, solver = _weights_system(dec)
+    fit = getattr(dec, "landmark_fit", None)  # the linear kind's landmark fit: dense = c D' + W x
     arrays = {
         "prototypes": np.asarray(gc.prototypes, np.float64),
         "landmarks": np.asarray(fm.landmark_indices, np.int32),
         "neutral": np.asarray(fm.face.vertices, np.float32),
         "faces": np.asarray(fm.face.faces, np.uint32),
-        "shapes": np.asarray(dec.rig.flat, np.float32),
+        "shapes": np.asarray(dec.rig.flat if fit is None else fit.corrected_shapes(dec.rig.flat), np.float32),
         "weights_rhs": np.asarray(rhs, np.float64),
         "weights_gram": np.asarray(solver.gram, np.float64),
         "weights_free": np.asarray(solver.free, np.int32),
@@ -83,11 +100,15 @@ def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOIS
     }
     if dec.kind == "linear":
         arrays["linear_map"] = np.asarray(dec.map, np.float32)
+    if fit is not None:
+        arrays["spread"] = np.ascontiguousarray(fit.weights.T, np.float32)  # (K, N)
+        arrays["arkit_shapes"] = np.asarray(dec.rig.flat, np.float32)  # the page's GLB: ARKit shapes + weights
+        arrays["weights_rhs_landmarks"] = _landmark_gram(dec, solver)  # (K * 3, free)
     meta = {"format": WEB_FORMAT, "decoder": dec.kind, "labels": list(gc.labels), "latent_dim": int(gc.latent_dim),
             "frames": frames, "weights_from": weights_from, "weights_lo": solver.lo, "weights_hi": solver.hi,
             "noise_seeds": int(noise_seeds), "noise_transitions": int(noise_transitions),
             "arkit_names": list(ARKIT_NAMES), "llf_columns": list(LLF_COLUMNS), "generator": GENERATOR_FILE,
-            "decode_graph": DECODE_GRAPH,
+            "decode_graph": DECODE_GRAPH, "landmark_fit": fit is not None,
             "num_vertices": int(len(fm.face.vertices))}
     return meta, arrays
 
@@ -118,7 +139,7 @@ def export_web_models(out_dir: str | os.PathLike, models_dir: str | os.PathLike 
     layout, blob = _pack(arrays)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    graph = decode_graph_bytes(*arrays["shapes"].shape)
+    graph = decode_graph_bytes(*arrays["shapes"].shape, len(arrays["landmarks"]) if "spread" in arrays else None)
     for name, data in (("web.bin", blob), (GENERATOR_FILE, (fm.bundle.directory / GENERATOR_FILE).read_bytes()),
                        (DECODE_GRAPH, graph),
                        ("web.json", json.dumps({**meta, "arrays": layout}, indent=1).encode())):

@@ -39,21 +39,43 @@ def _value_info(name: str, dims: list[int | str]) -> bytes:
     return _field(1, name) + _field(2, _field(1, tensor))
 
 
-def _node(op: str, inputs: list[str], outputs: list[str], name: str) -> bytes:
+def _node(op: str, inputs: list[str], outputs: list[str], name: str, attributes: bytes = b"") -> bytes:
     return b"".join(_field(1, i) for i in inputs) + b"".join(_field(2, o) for o in outputs) + \
-        _field(3, name) + _field(4, op)
+        _field(3, name) + _field(4, op) + attributes
 
 
-def decode_graph_bytes(num_shapes: int, num_coordinates: int) -> bytes:
-    """The ModelProto bytes of ``vertices = coefficients @ shapes + neutral`` (see the module notes)."""
-    graph = b"".join([
-        _field(1, _node("MatMul", ["coefficients", "shapes"], ["dense"], "decode")),
-        _field(1, _node("Add", ["dense", "neutral"], ["vertices"], "displace")),
-        _field(2, "facemotion_web_decode"),
-        _field(11, _value_info("coefficients", ["frames", num_shapes])),
-        _field(11, _value_info("shapes", [num_shapes, num_coordinates])),
-        _field(11, _value_info("neutral", [1, num_coordinates])),
-        _field(12, _value_info("vertices", ["frames", num_coordinates])),
-    ])
+def _attribute_ints(name: str, values: list[int]) -> bytes:
+    """A NodeProto attribute (field 5) of type INTS (7); ``ints`` is field 8."""
+    return _field(5, _field(1, name) + b"".join(_varint(8 << 3) + _varint(v) for v in values) + _field(20, 7))
+
+
+def _attribute_int(name: str, value: int) -> bytes:
+    """A NodeProto attribute of type INT (2); ``i`` is field 3."""
+    return _field(5, _field(1, name) + _field(3, value) + _field(20, 2))
+
+
+def decode_graph_bytes(num_shapes: int, num_coordinates: int, num_landmarks: int | None = None) -> bytes:
+    """The ModelProto bytes of ``vertices = coefficients @ shapes + neutral`` (see the module notes).
+
+    With ``num_landmarks`` (a decoder with a landmark fit, :mod:`.landmark_fit`): ``vertices = coefficients @
+    shapes + flatten(transpose(landmarks @ spread)) + neutral``, inputs ``landmarks`` (T, 3, K) -- the landmark
+    displacement, one row per coordinate -- and ``spread`` (K, N), the fit's weights transposed; ``shapes``
+    are then the fit's corrected shapes (``c D' + W x``, as :class:`~.decoders.LinearDecoder` decodes)."""
+    fit = num_landmarks is not None
+    nodes = [_field(1, _node("MatMul", ["coefficients", "shapes"], ["dense"], "decode"))]
+    inputs = [_field(11, _value_info("coefficients", ["frames", num_shapes])),
+              _field(11, _value_info("shapes", [num_shapes, num_coordinates])),
+              _field(11, _value_info("neutral", [1, num_coordinates]))]
+    if fit:
+        nodes += [_field(1, _node("MatMul", ["landmarks", "spread"], ["spread_cv"], "spread")),
+                  _field(1, _node("Transpose", ["spread_cv"], ["spread_vc"], "vertex_major",
+                                  _attribute_ints("perm", [0, 2, 1]))),
+                  _field(1, _node("Flatten", ["spread_vc"], ["spread_flat"], "flatten", _attribute_int("axis", 1))),
+                  _field(1, _node("Add", ["dense", "spread_flat"], ["fitted"], "landmark_fit"))]
+        inputs += [_field(11, _value_info("landmarks", ["frames", 3, num_landmarks])),
+                   _field(11, _value_info("spread", [num_landmarks, num_coordinates // 3]))]
+    nodes.append(_field(1, _node("Add", ["fitted" if fit else "dense", "neutral"], ["vertices"], "displace")))
+    graph = b"".join(nodes + [_field(2, "facemotion_web_decode")] + inputs
+                     + [_field(12, _value_info("vertices", ["frames", num_coordinates]))])
     return _field(1, IR_VERSION) + _field(2, "facemotion") + _field(7, graph) + \
         _field(8, _field(1, "") + _field(2, OPSET))

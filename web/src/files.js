@@ -44,14 +44,19 @@ const MM = 1e-3; // glTF is in metres, the models in mm
 
 /** A GLB (ArrayBuffer, metres): the face, its 52 ARKit shapes as morph targets, an animation of
  *  `coefficients` (one key per frame plus a key at T / fps holding the last frame, as the runtime's .glb). */
-export async function faceGlb(meta, arrays, coefficients, T, fps) {
+export async function faceGlb(meta, arrays, result, T, fps) {
   const n3 = 3 * meta.num_vertices;
+  // an ARKit-rigged face: with a landmark fit (linear kind) the frames are not in the span of the 52 shapes,
+  // so the GLB carries the ARKit shapes driven by the ARKit weights (as `facemotion generate --format arkit-glb`);
+  // otherwise the decoder's own 52 shapes and coefficients, which replay the page's frames exactly
+  const fit = Boolean(meta.landmark_fit);
+  const shapes = fit ? arrays.arkit_shapes : arrays.shapes, coefficients = fit ? result.weights : result.coefficients;
   const metres = (a) => Float32Array.from(a, (x) => x * MM);
   const geometry = new THREE.BufferGeometry();
   geometry.setAttribute("position", new THREE.BufferAttribute(metres(arrays.neutral), 3));
   geometry.setIndex(new THREE.BufferAttribute(Uint32Array.from(arrays.faces), 1));
   geometry.morphAttributes.position = meta.arkit_names.map(
-    (_, s) => new THREE.BufferAttribute(metres(arrays.shapes.subarray(s * n3, (s + 1) * n3)), 3));
+    (_, s) => new THREE.BufferAttribute(metres(shapes.subarray(s * n3, (s + 1) * n3)), 3));
   geometry.morphTargetsRelative = true;
   geometry.computeVertexNormals();
   const mesh = new THREE.Mesh(geometry, new THREE.MeshStandardMaterial({ color: 0xd9b8a3 }));

@@ -120,7 +120,7 @@ function wire() {
   const r = () => state.result;
   $("csv").onclick = () => download(arkitCsv(pipeline.meta, pipeline.a, r().weights, r().T, FPS), "facemotion.csv", "text/csv");
   $("json").onclick = () => download(arkitJson(pipeline.meta, r().weights, r().T, FPS, r().labels), "facemotion.json", "application/json");
-  $("glb").onclick = async () => download(await faceGlb(pipeline.meta, pipeline.a, r().coefficients, r().T, FPS), "facemotion.glb", "model/gltf-binary");
+  $("glb").onclick = async () => download(await faceGlb(pipeline.meta, pipeline.a, r(), r().T, FPS), "facemotion.glb", "model/gltf-binary");
   $("character").onchange = (e) => e.target.files[0] && onCharacter(e.target.files[0]).catch((err) => { $("status").textContent = err.message; });
   $("generate").disabled = false;
 }

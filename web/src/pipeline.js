@@ -42,6 +42,9 @@ export class Pipeline {
     this.free = arrays.weights_free;
     this.shapesTensor = new ort.Tensor("float32", arrays.shapes, [52, 3 * this.N]);
     this.neutralTensor = new ort.Tensor("float32", arrays.neutral, [1, 3 * this.N]);
+    // the linear kind's landmark fit: dense = c D' + W x (shapes are D', spread is W^T, K x N)
+    this.fit = Boolean(meta.landmark_fit);
+    if (this.fit) this.spreadTensor = new ort.Tensor("float32", arrays.spread, [this.K, this.N]);
     this.solve = boxQpSolver(arrays.weights_gram, this.free.length, meta.weights_lo, meta.weights_hi);
   }
 
@@ -82,8 +85,9 @@ export class Pipeline {
   decodeFrames(track, T) {
     const { D } = this, S = 52, map = this.a.linear_map, rhs = this.a.weights_rhs, nf = this.free.length;
     const coefficients = new Float32Array(T * S), weights = new Float32Array(T * S);
-    const ld = new Float32Array(D);
+    const displacements = new Float32Array(T * D), rl = this.a.weights_rhs_landmarks;
     for (let t = 0; t < T; t++) {
+      const ld = displacements.subarray(t * D, (t + 1) * D);
       for (let j = 0; j < D; j++) ld[j] = track[t * D + j] - this.neutralLandmarks[j]; // float32, as Python
       let input = ld;
       if (this.meta.decoder === "linear") {
@@ -93,22 +97,35 @@ export class Pipeline {
       }
       const b = new Float64Array(nf), M = input.length;
       for (let f = 0; f < nf; f++) { let acc = 0; for (let r = 0; r < M; r++) acc += input[r] * rhs[r * nf + f]; b[f] = acc; }
+      if (this.fit) for (let f = 0; f < nf; f++) { let acc = 0; for (let j = 0; j < D; j++) acc += ld[j] * rl[j * nf + f]; b[f] += acc; }
       const w = this.solve(b);
       for (let f = 0; f < nf; f++) weights[t * S + this.free[f]] = w[f];
       if (this.meta.decoder === "rig") coefficients.set(weights.subarray(t * S, (t + 1) * S), t * S);
     }
-    return { coefficients, weights };
+    return { coefficients, weights, displacements };
+  }
+
+  /** The landmark displacements (T x 68 x 3) one row per coordinate (T x 3 x 68), as decode.onnx reads them. */
+  byCoordinate(displacements, T) {
+    const K = this.K, out = new Float32Array(T * 3 * K);
+    for (let t = 0; t < T; t++) for (let k = 0; k < K; k++) for (let j = 0; j < 3; j++)
+      out[(t * 3 + j) * K + k] = displacements[(t * K + k) * 3 + j];
+    return out;
   }
 
   /** Frame vertices (T x N x 3, float32 mm) by decode.onnx: coefficients @ shapes + neutral. */
-  async verticesOnnx(coefficients, T) {
+  async verticesOnnx(coefficients, T, displacements) {
     const feeds = { coefficients: new ort.Tensor("float32", coefficients, [T, 52]),
                     shapes: this.shapesTensor, neutral: this.neutralTensor };
+    if (this.fit) {
+      feeds.landmarks = new ort.Tensor("float32", this.byCoordinate(displacements, T), [T, 3, this.K]);
+      feeds.spread = this.spreadTensor;
+    }
     return (await this.decodeSession.run(feeds)).vertices.data;
   }
 
   /** The same in JavaScript (four frames per pass over a shape). */
-  verticesJs(coefficients, T) {
+  verticesJs(coefficients, T, displacements) {
     const n3 = 3 * this.N, S = 52, shapes = this.a.shapes, neutral = this.a.neutral, B = 4;
     const out = new Float32Array(T * n3), acc = Array.from({ length: B }, () => new Float64Array(n3));
     for (let t0 = 0; t0 < T; t0 += B) {
@@ -124,12 +141,25 @@ export class Pipeline {
           a0[i] += c0 * r; a1[i] += c1 * r; a2[i] += c2 * r; a3[i] += c3 * r;
         }
       }
+      if (this.fit) this.spreadJs(acc, displacements, t0, nb);
       for (let b = 0; b < nb; b++) {
         const o = out.subarray((t0 + b) * n3, (t0 + b + 1) * n3), a = acc[b];
         for (let i = 0; i < n3; i++) o[i] = Math.fround(a[i]) + neutral[i];
       }
     }
     return out;
+  }
+
+  /** acc[b] += W x of frame t0 + b (the landmark fit's spread, W = spread^T). */
+  spreadJs(acc, displacements, t0, nb) {
+    const K = this.K, N = this.N, W = this.a.spread, D = this.D;
+    for (let b = 0; b < nb; b++) {
+      const a = acc[b], x = displacements.subarray((t0 + b) * D, (t0 + b + 1) * D);
+      for (let k = 0; k < K; k++) {
+        const row = W.subarray(k * N, (k + 1) * N), x0 = x[3 * k], x1 = x[3 * k + 1], x2 = x[3 * k + 2];
+        for (let v = 0; v < N; v++) { const w = row[v]; a[3 * v] += w * x0; a[3 * v + 1] += w * x1; a[3 * v + 2] += w * x2; }
+      }
+    }
   }
 
   /** Generate a label sequence: {track (Float64 T x 68 x 3), vertices, coefficients, weights, frames, ms};
@@ -147,9 +177,10 @@ export class Pipeline {
                                  neutral: this.neutralLandmarks, frames });
     const T = k * (frames - 1) + 1;
     const t2 = performance.now();
-    const { coefficients, weights } = this.decodeFrames(track, T);
+    const { coefficients, weights, displacements } = this.decodeFrames(track, T);
     const t3 = performance.now();
-    const vertices = decode === "js" ? this.verticesJs(coefficients, T) : await this.verticesOnnx(coefficients, T);
+    const vertices = decode === "js" ? this.verticesJs(coefficients, T, displacements)
+      : await this.verticesOnnx(coefficients, T, displacements);
     const t4 = performance.now();
     const names = labels;
     const frameLabels = [names[0]];

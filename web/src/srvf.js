@@ -116,14 +116,15 @@ export function landmarkTrack(unit, amplitude, n, D, start, reference) {
  * srvfs[i]: transition i's generator SRVF (samples x D, any float array), amps[i] its amplitude;
  * ids: label ids; returns a Float64Array of (k*(frames-1)+1) x D mm.
  */
-export function composeTrack({ srvfs, amps, samples, ids, labels, prototypes, neutral, frames, anchorNeutral = true }) {
+export function composeTrack({ srvfs, amps, samples, ids, labels, prototypes, neutral, frames, anchorNeutral = true,
+                               anchorApex = true }) {
   const D = neutral.length;
   const k = ids.length - 1;
-  let cur = Float64Array.from(neutral);
-  if (labels[ids[0]] !== "neutral") {
-    const { scale } = normaliseConfig(neutral);
-    for (let j = 0; j < D; j++) cur[j] = neutral[j] + prototypes[ids[0] * D + j] * scale;
-  }
+  const { scale } = normaliseConfig(neutral);
+  // compose.start_landmarks: the neutral, or the label's prototype apex on this face
+  const apexOf = (id) => (labels[id] === "neutral" ? Float64Array.from(neutral)
+    : Float64Array.from(neutral, (v, j) => v + prototypes[id * D + j] * scale));
+  let cur = apexOf(ids[0]);
   const total = k * (frames - 1) + 1;
   const out = new Float64Array(total * D);
   out.set(cur, 0);
@@ -134,6 +135,14 @@ export function composeTrack({ srvfs, amps, samples, ids, labels, prototypes, ne
     if (frames - 1 !== samples) { q = resampleSrvf(q, samples, D, frames - 1); n = frames - 1; }
     const { unit, amplitude } = toUnit(q, n);
     const track = landmarkTrack(unit, amplitude, n, D, cur, neutral);
+    if (anchorApex) { // compose.apex_correction: the start's offset from its label's apex, removed linearly
+      const apex = apexOf(ids[i]), off = new Float64Array(D);
+      for (let j = 0; j < D; j++) off[j] = apex[j] - track[j];
+      for (let f = 0; f < frames; f++) {
+        const r = f === frames - 1 ? 1 : f * (1 / (frames - 1)); // numpy.linspace(0, 1, frames)
+        for (let j = 0; j < D; j++) track[f * D + j] += r * off[j];
+      }
+    }
     if (anchorNeutral && labels[ids[i + 1]] === "neutral") {
       const last = (frames - 1) * D;
       const off = new Float64Array(D);

@@ -38,7 +38,7 @@ try {
     const fm = window.facemotion, r = await fm.generate({ labels, frames, z });
     return { T: r.T, track: fm.b64(r.track), vertices: fm.b64(r.vertices), weights: fm.b64(r.weights),
              coefficients: fm.b64(r.coefficients), ms: r.ms,
-             glb: fm.b64(new Uint8Array(await fm.files.faceGlb(fm.pipeline.meta, fm.pipeline.a, r.coefficients, r.T, 30))),
+             glb: fm.b64(new Uint8Array(await fm.files.faceGlb(fm.pipeline.meta, fm.pipeline.a, r, r.T, 30))),
              csv: fm.files.arkitCsv(fm.pipeline.meta, fm.pipeline.a, r.weights, r.T, 30),
              json: fm.files.arkitJson(fm.pipeline.meta, r.weights, r.T, 30, r.labels) };
   }, { labels: job.labels, frames: job.frames, zB64: job.z_b64 });
