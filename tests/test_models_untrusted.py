@@ -15,7 +15,6 @@ import sys
 import numpy as np
 import onnx
 import pytest
-from _standins import cached_models
 from facemotion_runtime import cli
 from facemotion_runtime.errors import ModelError
 from facemotion_runtime.models import MANIFEST, ModelBundle
@@ -24,14 +23,10 @@ from onnx import helper
 from export.manifest import write_manifest
 
 
-@pytest.fixture(scope="module")
-def source(tmp_path_factory):
-    return cached_models(tmp_path_factory)
-
-
 @pytest.fixture
-def models(source, tmp_path):
-    return shutil.copytree(source, tmp_path / "models")
+def models(models, tmp_path):
+    """A writable copy of the conftest's stand-in models (these tests tamper with the bundle)."""
+    return shutil.copytree(models, tmp_path / "models")
 
 
 def _manifest(models):

@@ -7,21 +7,16 @@ import shutil
 
 import numpy as np
 import pytest
-from _standins import cached_models
 from facemotion_runtime import threads
 from facemotion_runtime.errors import ModelError
 from facemotion_runtime.models import MANIFEST, ModelBundle, file_status, find_models_dir
 from facemotion_runtime.session import OnnxModel
 
 
-@pytest.fixture(scope="module")
-def source(tmp_path_factory):
-    return cached_models(tmp_path_factory)
-
-
 @pytest.fixture
-def models(source, tmp_path):
-    return shutil.copytree(source, tmp_path / "models")
+def models(models, tmp_path):
+    """A writable copy of the conftest's stand-in models (these tests tamper with the bundle)."""
+    return shutil.copytree(models, tmp_path / "models")
 
 
 def test_bundle_loads_and_runs(models):

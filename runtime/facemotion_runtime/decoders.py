@@ -250,22 +250,30 @@ class LinearDecoder(Decoder):
             return self.weights_from_dense(dense)
         # the dense output is c @ D + W r (r: the landmark residual), so A^T b = c (D D_free^T) + r (W^T D_free^T):
         # no pass over the vertices
-        solver = self.dense_solver()
-        if self._gram_full is None:
-            flat = self.rig.flat.astype(np.float64)
-            self._gram_full = flat @ flat[solver.free].T
         c = self.coefficients(landmark_displacement).astype(np.float64)
-        rhs = c @ self._gram_full
+        rhs = c @ self.dense_gram()
         if self.landmark_fit is not None:
             deltas = self.rig.deltas
-            if self._gram_fit is None:  # (K * 3, free): sum_v W[v, k] D[s, v, xyz]
-                free = deltas[solver.free]  # (F, N, 3); one GEMM (an einsum here took 0.3 s of the first run)
-                g = self.landmark_fit.weights.T.astype(np.float64) @ free.transpose(1, 0, 2).reshape(free.shape[1], -1)
-                self._gram_fit = g.reshape(-1, len(free), 3).transpose(0, 2, 1).reshape(-1, len(free))
             raw = (c @ deltas[:, self.landmarks].reshape(len(deltas), -1).astype(np.float64))
             r = np.asarray(landmark_displacement, np.float64).reshape(len(c), -1) - raw
-            rhs = rhs + r @ self._gram_fit
-        return solver.solve_normal(rhs)
+            rhs = rhs + r @ self.landmark_gram()
+        return self.dense_solver().solve_normal(rhs)
+
+    def dense_gram(self) -> np.ndarray:
+        """(52, free) ``D D_free^T``: the coefficients' part of ``A^T b`` (cached)."""
+        if self._gram_full is None:
+            flat = self.rig.flat.astype(np.float64)
+            self._gram_full = flat @ flat[self.dense_solver().free].T
+        return self._gram_full
+
+    def landmark_gram(self) -> np.ndarray:
+        """(K * 3, free) ``sum_v W[v, k] D[s, v, xyz]``: the landmark residual's part of ``A^T b`` with a
+        landmark fit (cached; one GEMM, an einsum took 0.3 s of the first run)."""
+        if self._gram_fit is None:
+            free = self.rig.deltas[self.dense_solver().free]  # (F, N, 3)
+            g = self.landmark_fit.weights.T.astype(np.float64) @ free.transpose(1, 0, 2).reshape(free.shape[1], -1)
+            self._gram_fit = g.reshape(-1, len(free), 3).transpose(0, 2, 1).reshape(-1, len(free))
+        return self._gram_fit
 
 
 class RigDecoder(Decoder):

@@ -59,21 +59,11 @@ def _weights_system(decoder) -> tuple[str, np.ndarray, object]:
     if decoder.kind == "rig" or decoder.settings.get("blendshapes", "dense") == "landmarks":
         solver = decoder.landmark_solver()
         return "landmarks", solver.design, solver
-    solver = decoder.dense_solver()
-    flat = decoder.rig.flat.astype(np.float64)
-    rhs = flat @ flat[solver.free].T  # the dense output is c @ D (decoders.py)
-    fit = getattr(decoder, "landmark_fit", None)
-    if fit is not None:  # c D + W (x - c D[lm]): A^T b = c (G - D_lm G_fit) + x G_fit (LinearDecoder.blendshapes)
-        gram_fit = _landmark_gram(decoder, solver)
+    rhs = decoder.dense_gram()  # the dense output is c @ D (decoders.py)
+    if decoder.landmark_fit is not None:  # c D + W (x - c D[lm]): A^T b = c (G - D_lm G_fit) + x G_fit
         d_lm = decoder.rig.deltas[:, decoder.landmarks].reshape(len(decoder.rig.deltas), -1).astype(np.float64)
-        rhs = rhs - d_lm @ gram_fit
-    return "coefficients", rhs, solver
-
-
-def _landmark_gram(decoder, solver) -> np.ndarray:
-    """(K * 3, free) ``G_fit``: the landmark displacement's part of ``A^T b`` with a landmark fit."""
-    decoder.blendshapes(np.zeros((1, len(decoder.landmarks), 3), np.float32), None)  # builds decoder._gram_fit
-    return np.asarray(decoder._gram_fit, np.float64)
+        rhs = rhs - d_lm @ decoder.landmark_gram()
+    return "coefficients", rhs, decoder.dense_solver()
 
 
 def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOISE_TRANSITIONS) -> tuple[dict, dict]:
@@ -103,7 +93,7 @@ def web_arrays(fm, noise_seeds: int = NOISE_SEEDS, noise_transitions: int = NOIS
     if fit is not None:
         arrays["spread"] = np.ascontiguousarray(fit.weights.T, np.float32)  # (K, N)
         arrays["arkit_shapes"] = np.asarray(dec.rig.flat, np.float32)  # the page's GLB: ARKit shapes + weights
-        arrays["weights_rhs_landmarks"] = _landmark_gram(dec, solver)  # (K * 3, free)
+        arrays["weights_rhs_landmarks"] = dec.landmark_gram()  # (K * 3, free)
     meta = {"format": WEB_FORMAT, "decoder": dec.kind, "labels": list(gc.labels), "latent_dim": int(gc.latent_dim),
             "frames": frames, "weights_from": weights_from, "weights_lo": solver.lo, "weights_hi": solver.hi,
             "noise_seeds": int(noise_seeds), "noise_transitions": int(noise_transitions),
