@@ -3,7 +3,11 @@ measured in the same run.
 
 Graphs (each exported into a temp folder, never models/): ``plain`` (the module exported as is: the reference
 graph), ``fast`` (:class:`export.fast_graph.FastS2D`, shipped as models/decoder.onnx before the fused graph)
-and ``fused`` (:mod:`export.fused_graph`, what ``export.export_decoder`` writes now). Faces: ``procedural``
+and ``fused`` (:mod:`export.fused_graph`, what ``export.export_decoder`` writes now); decode only, two measured
+alternatives to ``fused``: ``fused_vbc`` (the same graph in the layout it had before issue 13 goal 2: frames before channels, see
+:func:`export.fused_graph.fused_model`) and
+``sparse_fed`` (:mod:`benchmarks.sparse_graph`: ``SparseToDenseMatMul`` with CSR matrices fed at run time).
+Faces: ``procedural``
 (the benchmark's untrained S2D-Dec on the procedural face, 5,094 vertices, :func:`benchmarks.bench_models.
 decoder_pair`) and ``ict`` (the trained S2D-Dec of the ICT bundle, 11,248 vertices, from its cached
 checkpoint :data:`benchmarks.faces_fused.ICT_CHECKPOINT`).
@@ -37,7 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
+from export.fused_graph import DECODE_CHUNK as FUSED_CHUNK
+
 GRAPHS = ("plain", "fast", "fused")
+DECODE_ONLY = ("fused_vbc", "sparse_fed")
 CHUNKS = (8, 16, 30)  # extra run sizes timed for the fused graph
 LABELS = ["neutral", "high_smile"]
 FRAMES = 30
@@ -122,6 +129,26 @@ def _decode(sess, x: np.ndarray, chunk: int) -> None:
         sess.run(None, {"landmark_displacement": x[i:i + chunk]})
 
 
+def _decode_with(run, x: np.ndarray, chunk: int) -> None:
+    for i in range(0, len(x), chunk):
+        run(x[i:i + chunk])
+
+
+def decode_only(module, out: Path) -> dict:
+    """``{name: (run(x) -> displacements, onnx path or None)}`` of :data:`DECODE_ONLY` on ``module``'s weights."""
+    import onnx
+
+    from export.fused_graph import fuse, fused_model
+
+    from .sparse_graph import SparseFedDecoder
+
+    path = out / "fused_vbc.onnx"
+    onnx.save_model(fused_model(fuse(module), layout="vbc"), str(path))
+    vbc = _session(path)
+    return {"fused_vbc": (lambda x: vbc.run(None, {"landmark_displacement": x})[0], path),
+            "sparse_fed": (SparseFedDecoder(fuse(module)).run, None)}
+
+
 def floors() -> dict:
     from .floors import copy_gbps
     from .sgemm_peak import sgemm_gflops
@@ -140,13 +167,29 @@ def bench_face(name: str, repeats: int, models: Path, work: Path) -> dict:
 
     module, face, note = face_decoder(name)
     graphs = export_graphs(module, face, work)
+    small = None
+    if name == "procedural":  # untrained (timing only): also the smaller S2D-Dec (benchmarks.faces_fused)
+        graphs["fused_small"], small = export_small(face, work)
     dirs = make_bundles(face, graphs, models / "generator.onnx", work)
     x = np.random.default_rng(0).normal(scale=3.0, size=(FRAMES, 68, 3)).astype(np.float32)
     sessions = {g: _session(p) for g, p in graphs.items()}
     ref = sessions["plain"].run(None, {"landmark_displacement": x[:BYTES_BATCH]})[0]
     res: dict = {"note": note, "num_vertices": face.num_vertices, "graphs": {}}
+    extra = decode_only(module, graphs["fused"].parent)
+    for g, (run, path) in extra.items():
+        res["graphs"][g] = {"parity_mm_vs_plain": float(np.abs(run(x[:BYTES_BATCH]) - ref).max()),
+                            "decode_chunk": FUSED_CHUNK}
+        if path is not None:
+            res["graphs"][g] |= {"flops_per_frame": decoder_flops_per_frame(path)["total"],
+                                 "nodes": len(onnx.load(str(path)).graph.node),
+                                 "bytes_per_frame": decoder_bytes_per_frame(path, batch=BYTES_BATCH)["total"]}
     for g, path in graphs.items():
         out = sessions[g].run(None, {"landmark_displacement": x[:BYTES_BATCH]})[0]
+        if g == "fused_small":  # other weights: parity against its own torch module
+            import torch
+
+            with torch.no_grad():
+                out = out - small(torch.from_numpy(x[:BYTES_BATCH])).numpy() + ref
         res["graphs"][g] = {
             "parity_mm_vs_plain": float(np.abs(out - ref).max()), "decode_chunk": graph_decode_chunk(path, DECODE_CHUNK),
             "flops_per_frame": decoder_flops_per_frame(path)["total"], "nodes": len(onnx.load(str(path)).graph.node),
@@ -155,16 +198,20 @@ def bench_face(name: str, repeats: int, models: Path, work: Path) -> dict:
     for g, fm in fms.items():
         fm.generate(LABELS, seed=0)  # sessions + first run
         _decode(sessions[g], x, res["graphs"][g]["decode_chunk"])
+    for run, _ in extra.values():
+        _decode_with(run, x, FUSED_CHUNK)
     before = floors()
     times: dict = {}
     for r in range(repeats):
-        for g in GRAPHS:
+        for g in graphs:
             chunk = res["graphs"][g]["decode_chunk"]
             _timed(times.setdefault((g, "decode"), []), _decode, sessions[g], x, chunk)
             _timed(times.setdefault((g, "transition"), []), fms[g].generate, LABELS, seed=r)
             if g == "fused":
                 for c in CHUNKS:
                     _timed(times.setdefault((g, f"decode_chunk_{c}"), []), _decode, sessions[g], x, c)
+        for g, (run, _) in extra.items():
+            _timed(times.setdefault((g, "decode"), []), _decode_with, run, x, FUSED_CHUNK)
     after = floors()
     peak = max(before["sgemm_gflops"], after["sgemm_gflops"])
     bw = max(before["copy_gbps"], after["copy_gbps"])
@@ -173,13 +220,37 @@ def bench_face(name: str, repeats: int, models: Path, work: Path) -> dict:
         res["graphs"][g][f"{what}_ms"] = {"cpu": statistics.median(c for _, c in t), "wall": statistics.median(w for w, _ in t)}
     for r in res["graphs"].values():
         ms_frame = r["decode_ms"]["cpu"] / FRAMES
-        r["sgemm_floor_fraction"] = r["flops_per_frame"] / (peak * 1e9) * 1e3 / ms_frame
-        r["bandwidth_floor_fraction"] = r["bytes_per_frame"] / (bw * 1e9) * 1e3 / ms_frame
-    fast = res["graphs"]["fast"]
+        if "flops_per_frame" in r:
+            r["sgemm_floor_fraction"] = r["flops_per_frame"] / (peak * 1e9) * 1e3 / ms_frame
+            r["bandwidth_floor_fraction"] = r["bytes_per_frame"] / (bw * 1e9) * 1e3 / ms_frame
+    fast, fused = res["graphs"]["fast"], res["graphs"]["fused"]
     for r in res["graphs"].values():
         r["decode_speedup_vs_fast"] = fast["decode_ms"]["cpu"] / r["decode_ms"]["cpu"]
-        r["transition_speedup_vs_fast"] = fast["transition_ms"]["cpu"] / r["transition_ms"]["cpu"]
+        r["decode_speedup_vs_fused"] = fused["decode_ms"]["cpu"] / r["decode_ms"]["cpu"]
+        if "transition_ms" in r:
+            r["transition_speedup_vs_fast"] = fast["transition_ms"]["cpu"] / r["transition_ms"]["cpu"]
     return res
+
+
+def export_small(face, out: Path):
+    """The smaller S2D-Dec (:data:`benchmarks.faces_fused.SMALL_CHANNELS`, untrained) on ``face`` as the fused
+    graph ``out/fused_small.onnx``, and the module."""
+    import torch
+    from facemotion_runtime.mesh_io import faces_hash
+
+    from export.export_decoder import export_fused_decoder
+    from training.s2d.decoder import S2DDecoder
+    from training.s2d.hierarchy import build_hierarchy
+
+    from .faces_fused import SMALL_CHANNELS
+
+    torch.manual_seed(0)
+    module = S2DDecoder(build_hierarchy(face.neutral, face.faces), channels=SMALL_CHANNELS).eval()
+    with torch.no_grad():
+        path = export_fused_decoder(module, out / "fused_small.onnx", num_vertices=face.num_vertices,
+                                    topology_hash=faces_hash(face.faces, face.num_vertices), landmarks=face.landmarks,
+                                    training_data="benchmark")
+    return path, module
 
 
 def report(res: dict) -> str:
@@ -189,14 +260,15 @@ def report(res: dict) -> str:
         fl = f["floors"]
         lines.append(f"\n{face} ({f['num_vertices']} vertices; {f['note']}); sgemm peak {fl['sgemm_gflops']:.1f} GFLOP/s, "
                      f"copy {fl['copy_gbps']:.1f} GB/s")
-        lines.append(f"{'graph':6s} {'nodes':>5s} {'parity mm':>9s} {'chunk':>5s} {'decode':>15s} {'transition':>15s} "
+        lines.append(f"{'graph':16s} {'nodes':>5s} {'parity mm':>9s} {'chunk':>5s} {'decode':>15s} {'transition':>15s} "
                      f"{'MFLOP/fr':>8s} {'MB/fr':>6s} {'sgemm fl.':>9s} {'bw fl.':>6s}")
         for g, r in f["graphs"].items():
-            lines.append(f"{g:6s} {r['nodes']:5d} {r['parity_mm_vs_plain']:9.1e} {r['decode_chunk']:5d} "
+            tr = r.get("transition_ms")
+            fl = (f"{r['flops_per_frame'] / 1e6:8.2f} {r['bytes_per_frame'] / 1e6:6.2f} {r['sgemm_floor_fraction']:9.3f} "
+                  f"{r['bandwidth_floor_fraction']:6.3f}" if "flops_per_frame" in r else f"{'n/a':>8s}")
+            lines.append(f"{g:16s} {r.get('nodes', 0):5d} {r['parity_mm_vs_plain']:9.1e} {r['decode_chunk']:5d} "
                          f"{r['decode_ms']['cpu']:7.1f} ({r['decode_ms']['wall']:5.1f}) "
-                         f"{r['transition_ms']['cpu']:7.1f} ({r['transition_ms']['wall']:5.1f}) "
-                         f"{r['flops_per_frame'] / 1e6:8.2f} {r['bytes_per_frame'] / 1e6:6.2f} "
-                         f"{r['sgemm_floor_fraction']:9.3f} {r['bandwidth_floor_fraction']:6.3f}")
+                         + (f"{tr['cpu']:7.1f} ({tr['wall']:5.1f}) " if tr else f"{'n/a':>15s} ") + fl)
         fu = f["graphs"]["fused"]
         lines.append("fused at other run sizes: " + ", ".join(
             f"{c}: {fu[f'decode_chunk_{c}_ms']['cpu']:.1f}" for c in CHUNKS) + " CPU ms")

@@ -73,9 +73,30 @@ def trained_ict_setup(setup: Setup) -> Setup:
                  f"trained S2D-Dec of the ICT bundle ({ICT_CHECKPOINT}), FastS2D graph", fast_decoder=path)
 
 
-def fused_decoder_onnx(setup: Setup) -> Path | None:
-    """The setup's torch decoder (same weights) as the fused graph, cached by the weights' digest."""
-    if decoder_kind(setup.decoder.torch_module) != "S2DDecoder":
+#: the smaller S2D-Dec of docs/performance_small_model.md (issue 6): 3.3x fewer FLOPs than the shipped
+#: (128, 64, 32, 32, 16), ~0.006-0.013 mm worse validation error trained on the same data for the same epochs
+#: (0.1492 vs 0.1436 mm); used for the procedural face, whose S2D-Dec is untrained (timing only)
+SMALL_CHANNELS = (64, 32, 16, 16, 8)
+SMALL_ACCURACY = "docs/performance_small_model.md"
+
+
+def small_decoder(setup: Setup):
+    """An untrained ``S2DDecoder`` with :data:`SMALL_CHANNELS` on the setup's face (timing only), seed 0."""
+    import torch
+
+    from training.s2d.decoder import S2DDecoder
+    from training.s2d.hierarchy import build_hierarchy
+
+    hierarchy = build_hierarchy(setup.face.neutral, setup.face.faces)
+    torch.manual_seed(0)
+    return S2DDecoder(hierarchy, channels=SMALL_CHANNELS).eval()
+
+
+def fused_decoder_onnx(setup: Setup, module=None) -> Path | None:
+    """The setup's torch decoder (same weights; or ``module``, an ``S2DDecoder`` on the same face) as the fused
+    graph, cached by the weights' digest."""
+    module = setup.decoder.torch_module if module is None else module
+    if decoder_kind(module) != "S2DDecoder":
         return None
     import torch
     from facemotion_runtime.mesh_io import faces_hash
@@ -83,11 +104,10 @@ def fused_decoder_onnx(setup: Setup) -> Path | None:
     from export.export_decoder import export_fused_decoder
     from export.fused_graph import BLOCK, DECODE_CHUNK
 
-    module = setup.decoder.torch_module
     h = hashlib.sha256()
     for t in module.state_dict().values():
         h.update(t.detach().cpu().numpy().tobytes())
-    h.update(f"constant-channel-{BLOCK}-{DECODE_CHUNK}".encode())  # the graph's settings: a new setting, a new file
+    h.update(f"constant-channel-vcb-{BLOCK}-{DECODE_CHUNK}".encode())  # the graph's settings: a new setting, a new file
     path = bench_cache() / f"fused-decoder-{h.hexdigest()[:12]}.onnx"
     if not path.is_file():
         with torch.no_grad():
@@ -97,5 +117,5 @@ def fused_decoder_onnx(setup: Setup) -> Path | None:
     return path
 
 
-def fused_bundle(setup: Setup, fused: Path) -> Path:
-    return make_bundle(f"{setup.face.name}-fused", setup.face, setup.models_dir / "generator.onnx", fused)
+def fused_bundle(setup: Setup, fused: Path, name: str = "fused") -> Path:
+    return make_bundle(f"{setup.face.name}-{name}", setup.face, setup.models_dir / "generator.onnx", fused)

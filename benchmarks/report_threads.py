@@ -24,7 +24,8 @@ def threads_section(r: dict) -> list[str]:
          "other: `FaceMotion.generate` of one 30-frame transition, median wall ms (CPU ms of the process in "
          "brackets) over the repeats, with a pause longer than onnxruntime's spin time before each timed call. "
          "`shipped` = the models folder as shipped, `fused` = the same weights with the decoder as "
-         "`export.fused_graph`, `legacy_pools` = the shipped folder with the sessions as they were before issue 13 "
+         "`export.fused_graph`, `fused_small` (procedural face) = the smaller S2D-Dec of "
+         "`docs/performance_small_model.md` as `export.fused_graph`, `legacy_pools` = the shipped folder with the sessions as they were before issue 13 "
          f"(generator and decoder each with an intra-op pool of `threads` workers, decoder runs one after the other). "
          f"The default thread count here is {cpus} (the CPUs this process may use).", "",
          "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
@@ -127,9 +128,19 @@ def peers_section(r: dict) -> list[str]:
                    f"{tc['max_abs_mm']:.1e} mm).") if tc.get("works") else
               f"`torch.compile` does not work on this machine: {tc['error']}"]
     by = r["transition_ms_by_face"]
+
+    def small(v: dict) -> str:
+        full = v.get("full_size")
+        if not full:
+            return ""
+        return (f"; that is the smaller S2D-Dec `{v['graph']}` (channels {tuple(v['channels'])}, untrained here; trained "
+                f"on the same data it was ~0.006-0.013 mm less accurate than the full size: {v['accuracy']}), the "
+                f"full-size one (`{full['graph']}`) {_f(full['1'])} ms on 1 thread, {_f(full['default'])} ms with the defaults")
+
     L += ["", "30-frame transition (API, isolated process) per face: " + "; ".join(
         f"**{role}** ({v['face']}, {v['vertices']:,} vertices) {_f(v['1'])} ms on 1 thread, {_f(v['default'])} ms "
-        f"with the defaults (fastest graph on 1 thread: {v['fastest_graph']}, {_f(v['fastest_1'])} ms)"
+        f"with the defaults (graph {v['graph']}; fastest graph on 1 thread: {v['fastest_graph']}, "
+        f"{_f(v['fastest_1'])} ms{small(v)})"
         for role, v in by.items()) + "."]
     kinds = r.get("decoder_kinds")
     if kinds:

@@ -17,7 +17,16 @@ import time
 from pathlib import Path
 
 from .bench_models import REPO, setups
-from .faces_fused import fused_bundle, fused_decoder_onnx, is_procedural, procedural_setup, trained_ict_setup
+from .faces_fused import (
+    SMALL_ACCURACY,
+    SMALL_CHANNELS,
+    fused_bundle,
+    fused_decoder_onnx,
+    is_procedural,
+    procedural_setup,
+    small_decoder,
+    trained_ict_setup,
+)
 from .floors import copy_gbps, decoder_bytes_per_frame, graph_decode_chunk
 from .machine import machine_info
 from .peers import decode_peers, torch_compile
@@ -86,6 +95,10 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         seen[name] = role
         fused = fused_decoder_onnx(st)
         bundles = {"shipped": st.models_dir} | ({"fused": fused_bundle(st, fused)} if fused else {})
+        # the procedural face's S2D-Dec is untrained (timing only): also the smaller one (SMALL_CHANNELS)
+        small = fused_decoder_onnx(st, small_decoder(st)) if role == "procedural" and st is not main and fused else None
+        if small:
+            bundles["fused_small"] = fused_bundle(st, small, "fused-small")
         _stage(f"isolated transitions: {name}", t_start)
         out["isolated"][name] = isolated_transitions(bundles, counts, reps, legacy=st.models_dir if st is main else None)
         if st is main and decoder_kinds(st.models_dir):  # a bundle with several decoder kinds: each one's time
@@ -93,6 +106,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         _stage(f"decode peers: {name}", t_start)
         graphs = {"shipped": st.models_dir / "decoder.onnx", "plain": st.decoder.onnx_path}
         graphs |= ({"fast": st.fast_decoder} if st.fast_decoder else {}) | ({"fused": fused} if fused else {})
+        graphs |= {"fused_small": small} if small else {}
         out["peers"][name] = decode_peers(st, graphs, reps, DECODE_CHUNK)
         fl = {}
         for g, path in graphs.items():
@@ -120,11 +134,18 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         best = min((g for g in iso if g != "legacy_pools"), key=lambda g: iso[g]["1"]["median_ms"])
         # the bundled face: its bundle as it ships (its default decoder kind); the S2D-Dec faces: the graph
         # export.export_decoder writes today (``fused``)
+        # (the procedural face: its smaller S2D-Dec where built, the full-size one beside it)
         g = "fused" if "fused" in iso and st is not main else "shipped"
-        by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, "graph": g,
-                         "1": iso[g]["1"]["median_ms"], "default": iso[g][str(cpus)]["median_ms"]
-                         if str(cpus) in iso[g] else None, "fastest_graph": best,
+        g = "fused_small" if "fused_small" in iso else g
+
+        def row(graph: str, iso: dict = iso) -> dict:
+            return {"graph": graph, "1": iso[graph]["1"]["median_ms"],
+                    "default": iso[graph][str(cpus)]["median_ms"] if str(cpus) in iso[graph] else None}
+
+        by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, **row(g), "fastest_graph": best,
                          "fastest_1": iso[best]["1"]["median_ms"]}
+        if g == "fused_small":
+            by_face[role] |= {"channels": list(SMALL_CHANNELS), "accuracy": SMALL_ACCURACY, "full_size": row("fused")}
     out["transition_ms_by_face"] = by_face
     out["threads_speedup_by_graph"] = {k: speedups(v) for k, v in out["isolated"].items()}
     ship = out["isolated"][main.face.name]["shipped"]

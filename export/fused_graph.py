@@ -10,18 +10,24 @@ Three foldings, exact up to float32 rounding (the folded weights are computed in
   (``W_s`` = the conv weight of spiral position ``s``; one broadcast MatMul for all ``S`` positions), the
   fine output is ``y[v] = b + sum_{s, j} up_w[sp[v, s], j] * Z_s[up_idx[sp[v, s], j]]``: a sparse matrix
   ``A_k`` (``V_fine x S * V_coarse``, <= ``3 S`` non-zeros per row, ~21-22 after dropping zero weights and
-  merging repeats) times ``Z`` (``S * V_coarse x B * C_out``). ``out_scale`` is folded into the last level.
+  merging repeats) times ``Z`` (``S * V_coarse`` rows of ``B * C_out``). ``out_scale`` is folded into the last level.
 * **every bias into the weights, through a constant channel.** Each hidden level carries one extra channel
   that is exactly 1 (the first Gemm's bias puts 1 there, ``ELU(1) = 1``); the next level's weight row of
   that channel holds the bias (at spiral position 0) and a 1 that passes the constant on. It works because
   every up-sampling row sums to 1, so the terms of spiral position 0 of a fine vertex sum to 1
-  (:func:`fuse` checks it). The graph has no Add: a bias Add on ``(V, B, 3)`` alone was 4-7 % of a run.
+  (:func:`fuse` checks it). The graph has no Add: a bias Add on the ``(V, B, 3)`` output alone was 4-7 % of a run.
 
-Layout: vertex-major ``(V, B, C)`` inside the graph, so a row of ``Z`` is one coarse vertex and spiral
-position for *all* frames of the run (contiguous ``B * C_out`` floats; the frames are in the M dimension of
-every MatMul, no loop over frames): input ``(B, 68, 3)`` -> Gemm + ELU -> Transpose -> per level [MatMul
-``Z``, sparse product + ELU] -> ``(N, B, 3)`` -> one Gather of 3-float rows (row ``v * B + b``, indices built
-from the run's batch size) -> ``(B, N, 3)``; that Gather was ~1.5x faster than the Transpose it replaces.
+Layout: ``(V, C, B)`` inside the graph (vertex, channel, frame; frames last), so ``Z`` is one broadcast MatMul
+per level, ``W^T (S * C_out, C_in) x h (V_coarse, C_in, B) -> (V_coarse, S * C_out, B)``, whose row
+``c * S + s`` (coarse vertex ``c``, spiral position ``s``) is one contiguous ``(C_out, B)`` block for *all*
+frames of the run: input ``(B, 68, 3)`` -> Gemm + ELU -> Transpose -> per level [MatMul ``Z``, sparse
+product + ELU] -> ``(N, 3, B)`` -> Transpose -> ``(B, N, 3)``. It replaced (issue 13) the layout ``(V, B, C)``
+(``Z_s = h W_s`` as ``S`` GEMMs of ``(V_coarse * B, C_in) x (C_in, C_out)``, rows ``s * V_coarse + c``, the
+output reordered by one Gather of 3-float rows): side by side, 1 thread, 30 frames in runs of 16, median of
+interleaved repeats (``python -m benchmarks.decoder_graphs``, ``fused_vbc`` vs ``fused``;
+docs/results/decoder_graphs.json), 1.2x faster on the 5k and the 11k face: those GEMMs have ``N = C_out``
+(3 on the last level) and ran at a fraction of the sgemm peak, and the ``(V, C_out, B)`` blocks need only a
+Transpose at the end. ``fused_model(..., layout="vbc")`` still writes the old layout, for that comparison.
 
 The sparse product ``A_k Z``: cut into blocks of about :data:`BLOCK` gathered floats per frame, each one
 ``Gather`` of its ``K_b`` rows per fine vertex (``K_b`` = the block's most terms, zero-weight padding) to
@@ -29,11 +35,21 @@ The sparse product ``A_k Z``: cut into blocks of about :data:`BLOCK` gathered fl
 block is in the caches); a ``Concat`` joins the blocks. The fine vertices of the hidden levels are sorted
 by their number of terms (stable, so vertices of one count stay in mesh order; the order is folded into the
 next level's row indices), which makes the blocks' padding small; the last level stays in mesh order (sorting
-it too needs an un-permuting copy of the output, which cost more than the padding it saves). Alternatives
+it too was no faster, see below). Alternatives
 measured and dropped (side by side with this graph, on the 5k and 11k faces): ``Mul`` +
 ``ReduceSum`` over either axis, one weighted ``Gather`` per term, ``FusedMatMul`` (transA), a dense ``A_k``
 for the coarse levels, dense tiles of 2-16 fine vertices sharing their gathered rows, bias Adds instead of
-the constant channel, one Gather + MatMul pair per level.
+the constant channel, one Gather + MatMul pair per level. Issue 13 goal 2 (on the ``(V, B, C)`` layout, 5k
+face): onnxruntime's ``SparseToDenseMatMul`` (contrib) with each ``A_k`` fed at run time as a CSR or COO
+``SparseTensor`` (``run_with_ort_values``; a sparse *initializer* is made dense at load), for every level or
+for any one of them: slower than the blocked Gathers at every level (``sparse_fed`` in
+``benchmarks.decoder_graphs``, :mod:`benchmarks.sparse_graph`); ``Z`` of the last level as one GEMM
+``(V*B, C_in) x (C_in, S*3)`` + Transpose; block-diagonal weights so that 2-8 fine vertices share one MatMul
+(fewer, larger kernels); the last level sorted by its number of terms too (its un-permutation folded into the
+output Gather: 18 % fewer gathered rows there, the same time); per-block output transposes + one Concat
+instead of the output reorder; onnxruntime's graph-optimisation levels, arena and memory-pattern options;
+blocks of 4,000-24,000 floats and runs of 8-30 frames (16 frames and 12,000 floats stay the best or within
+noise in the ``(V, C, B)`` layout too).
 
 :func:`fuse` does the folding (numpy), :func:`reference_forward` evaluates the folded maths in float64
 (tests), :func:`fused_model` writes the graph, :func:`flops_per_frame` counts its FLOPs.
@@ -217,7 +233,7 @@ def flops_per_frame(f: FusedDecoder, block: int = BLOCK) -> dict[str, int]:
 
 
 def fused_model(f: FusedDecoder, *, block: int = BLOCK, input_name: str = "landmark_displacement",
-                output_name: str = "displacement", num_landmarks: int | None = None):
+                output_name: str = "displacement", num_landmarks: int | None = None, layout: str = "vcb"):
     """The fused graph as an ``onnx.ModelProto`` (float32, int32 row indices, dynamic batch ``batch``).
 
     ``block``: gathered floats per frame per Gather + MatMul pair (smaller blocks keep the gathered rows in
@@ -242,30 +258,45 @@ def fused_model(f: FusedDecoder, *, block: int = BLOCK, input_name: str = "landm
     x = node("Reshape", [input_name, const("flat_shape", np.array([-1, k_in]), np.int64)], "x_flat")
     x = node("Gemm", [x, const("A0", f.first_weight), const("b0", f.first_bias)], "y0")
     x = node("Elu", [x], "h0", alpha=f.elu_alpha)
-    x = node("Reshape", [x, const("h0_shape", np.array([-1, f.num_coarsest, c1]), np.int64)], "h0_bvc")
-    x = node("Transpose", [x], "h0_vbc", perm=[1, 0, 2])
+    if layout == "vcb":
+        x = node("Transpose", [x], "h0_t", perm=[1, 0])  # (V4 * C1, B)
+    else:
+        x = node("Reshape", [x, const("h0_shape", np.array([-1, f.num_coarsest, c1]), np.int64)], "h0_bvc")
+        x = node("Transpose", [x], "h0_vbc", perm=[1, 0, 2])
     for i, lv in enumerate(f.levels, start=1):
         s, cin, cout = lv.weight.shape
-        x = node("Reshape", [x, const(f"flat{i}", np.array([-1, cin]), np.int64)], f"h{i - 1}_rows")
-        z = node("MatMul", [x, const(f"W{i}", lv.weight)], f"z{i}")  # (S, Vc*B, Cout)
-        z = node("Reshape", [z, const(f"zshape{i}", np.array([s * lv.num_coarse, -1]), np.int64)], f"z{i}_rows")
+        nc = lv.num_coarse
+        if layout == "vcb":  # Z[c, s * Cout + o, b] = sum_i W[s, i, o] h[c, i, b]: rows c * S + s
+            x = node("Reshape", [x, const(f"vcb{i}", np.array([nc, cin, -1]), np.int64)], f"h{i - 1}_vcb")
+            wt = lv.weight.transpose(0, 2, 1).reshape(s * cout, cin)
+            z = node("MatMul", [const(f"W{i}", wt), x], f"z{i}")  # (Vc, S*Cout, B)
+            rows = (lv.rows % nc) * s + lv.rows // nc
+        else:
+            x = node("Reshape", [x, const(f"flat{i}", np.array([-1, cin]), np.int64)], f"h{i - 1}_rows")
+            z = node("MatMul", [x, const(f"W{i}", lv.weight)], f"z{i}")  # (S, Vc*B, Cout)
+            rows = lv.rows
+        z = node("Reshape", [z, const(f"zshape{i}", np.array([s * nc, -1]), np.int64)], f"z{i}_rows")
         parts = []  # per block: Gather (Vb, Kb, B*Cout) + MatMul (Vb, 1, Kb) -> (Vb, 1, B*Cout) [+ ELU, in cache]
         for j, (lo, hi, kb) in enumerate(lv.blocks(block)):
-            g = node("Gather", [z, const(f"rows{i}_{j}", lv.rows[lo:hi, :kb], np.int32)], f"g{i}_{j}", axis=0)
+            g = node("Gather", [z, const(f"rows{i}_{j}", rows[lo:hi, :kb], np.int32)], f"g{i}_{j}", axis=0)
             p = node("MatMul", [const(f"vals{i}_{j}", lv.values[lo:hi, None, :kb]), g], f"a{i}_{j}")
             parts.append(node("Elu", [p], f"h{i}_{j}", alpha=f.elu_alpha) if lv.activation else p)
         x = parts[0] if len(parts) == 1 else node("Concat", parts, f"h{i}", axis=0)  # (V, 1, B*Cout)
-    # (V, B, 3) -> (B, V, 3) as one Gather of 3-float rows (row v * B + b): faster than a Transpose here
     v = f.num_vertices
-    batch = node("Slice", [node("Shape", [input_name], "in_shape"), const("s0", np.array([0]), np.int64),
-                           const("s1", np.array([1]), np.int64)], "batch")
-    frames = node("Range", [const("r0", np.array(0), np.int64), node("Squeeze", [batch], "batch_scalar"),
-                            const("r1", np.array(1), np.int64)], "frames")
-    frames = node("Unsqueeze", [frames, const("u1", np.array([1]), np.int64)], "frames_col")  # (B, 1)
-    index = node("Add", [node("Mul", [const("vertex", np.arange(v)[None, :], np.int64), batch], "vertex_rows"),
-                         frames], "out_rows")  # (B, V): v * B + b
-    x = node("Reshape", [x, const("row3", np.array([-1, 3]), np.int64)], "y_rows")
-    node("Gather", [x, index], output_name, axis=0)
+    if layout == "vcb":  # (V, 3, B) -> (B, V, 3)
+        x = node("Reshape", [x, const("v3b", np.array([v, 3, -1]), np.int64)], "y_v3b")
+        node("Transpose", [x], output_name, perm=[2, 0, 1])
+    else:
+        # (V, B, 3) -> (B, V, 3) as one Gather of 3-float rows (row v * B + b): faster than a Transpose here
+        batch = node("Slice", [node("Shape", [input_name], "in_shape"), const("s0", np.array([0]), np.int64),
+                               const("s1", np.array([1]), np.int64)], "batch")
+        frames = node("Range", [const("r0", np.array(0), np.int64), node("Squeeze", [batch], "batch_scalar"),
+                                const("r1", np.array(1), np.int64)], "frames")
+        frames = node("Unsqueeze", [frames, const("u1", np.array([1]), np.int64)], "frames_col")  # (B, 1)
+        index = node("Add", [node("Mul", [const("vertex", np.arange(v)[None, :], np.int64), batch], "vertex_rows"),
+                             frames], "out_rows")  # (B, V): v * B + b
+        x = node("Reshape", [x, const("row3", np.array([-1, 3]), np.int64)], "y_rows")
+        node("Gather", [x, index], output_name, axis=0)
     graph = helper.make_graph(
         nodes, "s2d_fused",
         [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, ["batch", lm, 3])],

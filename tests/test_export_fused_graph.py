@@ -92,11 +92,12 @@ def reference_onnx(decoder, face, tmp_path_factory):
                           topology_hash=faces_hash(face[1], 5094), landmarks=face[2])
 
 
-@pytest.mark.parametrize("block", [BLOCK, 2000, 10**9])
-def test_fused_graph_matches_the_reference_graph(decoder, reference_onnx, block):
-    model = fused_model(fuse(decoder), block=block)
+@pytest.mark.parametrize(("block", "layout"), [(BLOCK, "vcb"), (2000, "vcb"), (10**9, "vcb"), (BLOCK, "vbc")])
+def test_fused_graph_matches_the_reference_graph(decoder, reference_onnx, block, layout):
+    model = fused_model(fuse(decoder), block=block, layout=layout)
     gathers = sum(n.op_type == "Gather" for n in model.graph.node)
-    assert gathers > len(fuse(decoder).levels) + 1 if block < 10**9 else gathers == len(fuse(decoder).levels) + 1
+    one_per_level = len(fuse(decoder).levels) + (layout == "vbc")  # + the output reorder of the (V, B, C) layout
+    assert gathers > one_per_level if block < 10**9 else gathers == one_per_level
     assert not {n.op_type for n in model.graph.node} & FORBIDDEN_OPS
     worst = 0.0
     for batch in (1, 4, 7, 16):  # dynamic batch
@@ -107,22 +108,23 @@ def test_fused_graph_matches_the_reference_graph(decoder, reference_onnx, block)
     assert worst <= PARITY_MM
 
 
-def test_biases_ride_on_a_constant_channel(decoder):
-    """No bias Add in the graph (the one Add builds the output's row indices), and every hidden level's last
-    channel, as onnxruntime computes it, is 1."""
+@pytest.mark.parametrize("layout", ["vcb", "vbc"])
+def test_biases_ride_on_a_constant_channel(decoder, layout):
+    """No bias Add in the graph (the ``(V, B, C)`` layout's one Add builds the output's row indices), and every
+    hidden level's last channel, as onnxruntime computes it, is 1."""
     f = fuse(decoder)
-    model = fused_model(f)
-    adds = [n for n in model.graph.node if n.op_type == "Add"]
-    assert [n.output[0] for n in adds] == ["out_rows"]
+    model = fused_model(f, layout=layout)
+    adds = [n.output[0] for n in model.graph.node if n.op_type == "Add"]
+    assert adds == ([] if layout == "vcb" else ["out_rows"])
     hidden = [f"h{i}" for i, lv in enumerate(f.levels, start=1) if lv.activation]
     model.graph.output.extend(onnx.ValueInfoProto(name=h) for h in hidden)
     sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
     outs = sess.run(hidden, {"landmark_displacement": _x(5).numpy()})
     for h, lv in zip(outs, f.levels):
         c = lv.weight.shape[2]
-        rows = h.reshape(lv.num_fine, 5, c)
-        np.testing.assert_allclose(rows[..., -1], 1.0, atol=1e-5)
-        assert np.abs(rows[..., :-1]).max() > 0.1  # the real channels are not constant
+        rows = h.reshape(lv.num_fine, c, 5) if layout == "vcb" else h.reshape(lv.num_fine, 5, c).transpose(0, 2, 1)
+        np.testing.assert_allclose(rows[:, -1], 1.0, atol=1e-5)
+        assert np.abs(rows[:, :-1]).max() > 0.1  # the real channels are not constant
 
 
 def test_fuse_refuses_up_sampling_rows_that_do_not_sum_to_one(hierarchy):
@@ -188,3 +190,31 @@ def test_fused_export_declares_the_run_size_the_runtime_uses(decoder, face, tmp_
 
     assert decode_chunk_of(bundle(meta)) == DECODE_CHUNK
     assert decode_chunk_of(bundle({})) == FALLBACK  # decoders exported before: the runtime's own run size
+
+
+def test_fused_graph_computes_z_per_coarse_vertex_with_frames_last(decoder):
+    """The ``(V, C, B)`` layout: each level's Z is one MatMul of the transposed conv weight ``(S * C_out, C_in)``
+    with ``h (V_coarse, C_in, B)``, and the output is reordered by one Transpose (no Gather of 3-float rows)."""
+    f = fuse(decoder)
+    model = fused_model(f)
+    inits = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+    for i, lv in enumerate(f.levels, start=1):
+        s, cin, cout = lv.weight.shape
+        z = next(n for n in model.graph.node if n.output[0] == f"z{i}")
+        assert z.op_type == "MatMul" and inits[z.input[0]].shape == (s * cout, cin)
+        np.testing.assert_allclose(inits[z.input[0]][cout:2 * cout], lv.weight[1].T.astype(np.float32))
+    last = next(n for n in model.graph.node if n.output[0] == "displacement")
+    assert last.op_type == "Transpose" and list(last.attribute[0].ints) == [2, 0, 1]
+
+
+def test_sparse_fed_alternative_is_the_same_function(decoder):
+    """benchmarks.sparse_graph (SparseToDenseMatMul with the matrices fed at run time) computes what the fused
+    graph computes, so the benchmark times like for like."""
+    from benchmarks.sparse_graph import SparseFedDecoder
+
+    f = fuse(decoder)
+    x = _x(6, seed=3).numpy()
+    ref = _run(fused_model(f), x)
+    out = SparseFedDecoder(f).run(x)
+    assert out.shape == ref.shape == (6, 5094, 3)
+    assert np.abs(out - ref).max() <= PARITY_MM and np.abs(ref).max() > 1.0
