@@ -94,13 +94,17 @@ def floors_section(r: dict) -> list[str]:
           "spiral convolution: `Z_s = h W_s` on the coarse level, then each fine vertex sums its ~22 weighted rows "
           "of `Z` (a sparse matrix with <= 27 non-zeros per row, as one Gather + a batched MatMul per block of "
           "fine vertices). That is about a third of the FLOPs and fewer bytes; what made it fast was cutting each "
-          "level's Gather + MatMul into blocks of ~8,000 gathered floats per frame, so the gathered rows are still "
-          "in the caches when the MatMul reads them (one pair per level, 37 nodes, was no faster than FastS2D; the "
-          "blocks make it more, smaller kernels: the node counts above), and running 16 frames per run (its "
-          "`decode_chunk` metadata). onnxruntime's "
-          "`SparseToDenseMatMul` (contrib) would skip the gathered copy altogether, but onnxruntime turns a sparse "
-          "initializer into a dense one when it loads a model, so the op only takes a sparse matrix fed at run "
-          "time, which the decoder contract does not have.", ""]
+          "level's Gather + MatMul into blocks of ~12,000 gathered floats per frame, so the gathered rows are still "
+          "in the caches when the MatMul reads them (one pair per level was no faster than FastS2D; the blocks make "
+          "it more, smaller kernels: the node counts above), running 16 frames per run (its `decode_chunk` "
+          "metadata), and (issue 13) keeping the frames last inside the graph, `(V, C, B)`: each level's `Z` is one "
+          "broadcast MatMul `W^T (S C_out, C_in) x h (V, C_in, B)` whose rows are contiguous `(C_out, B)` blocks, "
+          "instead of `S` GEMMs with `N = C_out` (3 on the last level) in the `(V, B, C)` layout, and the output "
+          "needs one Transpose (`python -m benchmarks.decoder_graphs`: `fused` against `fused_vbc`, "
+          "docs/results/decoder_graphs.json). onnxruntime's `SparseToDenseMatMul` (contrib) skips the gathered copy, "
+          "but onnxruntime turns a sparse initializer into a dense one when it loads a model; fed at run time as "
+          "a CSR or COO `SparseTensor` it was slower than the blocked Gathers, on every level "
+          "(`sparse_fed` in the same benchmark), so the decoder contract stays dense.", ""]
     return L
 
 

@@ -218,3 +218,49 @@ def test_sparse_fed_alternative_is_the_same_function(decoder):
     out = SparseFedDecoder(f).run(x)
     assert out.shape == ref.shape == (6, 5094, 3)
     assert np.abs(out - ref).max() <= PARITY_MM and np.abs(ref).max() > 1.0
+
+
+def test_the_benchmarks_smaller_decoder_is_fused_exactly_with_fewer_flops(decoder, face):
+    """The smaller S2D-Dec that benchmarks.run times for the procedural face (docs/performance_small_model.md)
+    goes through the same fused graph within the parity bound, with under half the full size's FLOPs."""
+    from types import SimpleNamespace
+
+    from benchmarks.faces_fused import SMALL_CHANNELS, small_decoder
+
+    small = small_decoder(SimpleNamespace(face=SimpleNamespace(neutral=face[0], faces=face[1])))
+    assert small.channels == SMALL_CHANNELS and small.num_vertices == 5094
+    f = fuse(small)
+    x = _x(4, seed=5)
+    with torch.no_grad():
+        ref = small(x).numpy()
+    out = _run(fused_model(f), x.numpy())
+    assert np.abs(out - ref).max() <= PARITY_MM and np.abs(ref).max() > 0.01
+    assert flops_per_frame(f)["total"] < 0.5 * flops_per_frame(fuse(decoder))["total"]
+
+
+def test_the_runtime_runs_the_fused_graph_like_the_reference(decoder, face, reference_onnx, tmp_path):
+    """FaceMotion (contract checks, S2dDecoder, concurrent 16-frame runs) on a models folder with the fused
+    decoder: the reference graph's output within the parity bound, bit-identical for 1 and 2 threads."""
+    from facemotion_runtime import FaceMotion
+
+    from export.export_decoder import export_fused_decoder, write_face
+    from export.export_generator import export_generator
+    from export.manifest import write_manifest
+    from tests._standins import LABELS, StandInGenerator, prototypes
+
+    v, f, lm = face
+    export_fused_decoder(decoder, tmp_path / "decoder.onnx", num_vertices=len(v), topology_hash=faces_hash(f, len(v)),
+                         landmarks=lm)
+    export_generator(StandInGenerator(seed=0), tmp_path / "generator.onnx", labels=LABELS, prototypes=prototypes(),
+                     training_data="stand-in", training_command="tests/_standins.py")
+    write_face(tmp_path / "face.ply", v, f)
+    write_manifest(tmp_path)
+    one, two = FaceMotion.load(tmp_path, threads=1), FaceMotion.load(tmp_path, threads=2)
+    assert one.decode_chunk == DECODE_CHUNK
+    x = _x(30, seed=9).numpy()  # two runs of 16 and 14 frames
+    ref = _run(onnx.load(str(reference_onnx)), x)
+    out = one.decode(x)
+    assert out.shape == (30, 5094, 3) and np.abs(out - ref).max() <= PARITY_MM
+    np.testing.assert_array_equal(two.decode(x), out)
+    seq = two.generate([LABELS[0], LABELS[1]], seed=0)
+    assert seq.vertices.shape == (30, 5094, 3) and np.isfinite(seq.vertices).all()
