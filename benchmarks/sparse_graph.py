@@ -3,7 +3,7 @@ the matrices fed at run time: a measured alternative to the blocked Gather + Mat
 :mod:`export.fused_graph` (issue 13), not something the runtime loads.
 
 onnxruntime turns a sparse *initializer* into a dense tensor when it loads a model, so ``A_k`` is a graph
-input of sparse type here, fed as a CSR ``onnxruntime.SparseTensor`` through ``run_with_ort_values``
+input of sparse type here (the fused graph's ``(V, C, B)`` layout otherwise), fed as a CSR ``onnxruntime.SparseTensor`` through ``run_with_ort_values``
 (built once, reused by every run). The rest is the fused graph's maths (same :class:`FusedDecoder`); the
 output is reordered with one Transpose.
 
@@ -33,23 +33,22 @@ def sparse_model(f):
         return out
 
     k_in = f.first_weight.shape[0]
-    c1 = f.first_bias.size // f.num_coarsest
     x = node("Reshape", ["landmark_displacement", const("flat", np.array([-1, k_in]), np.int64)], "x_flat")
     x = node("Gemm", [x, const("A0", f.first_weight), const("b0", f.first_bias)], "y0")
     x = node("Elu", [x], "h0", alpha=f.elu_alpha)
-    x = node("Reshape", [x, const("h0_shape", np.array([-1, f.num_coarsest, c1]), np.int64)], "h0_bvc")
-    x = node("Transpose", [x], "h0_vbc", perm=[1, 0, 2])
+    x = node("Transpose", [x], "h0_t", perm=[1, 0])  # the fused graph's (V, C, B) layout
     for i, lv in enumerate(f.levels, start=1):
-        s, cin, _ = lv.weight.shape
-        x = node("Reshape", [x, const(f"flat{i}", np.array([-1, cin]), np.int64)], f"h{i - 1}_rows")
-        z = node("MatMul", [x, const(f"W{i}", lv.weight)], f"z{i}")
+        s, cin, cout = lv.weight.shape
+        x = node("Reshape", [x, const(f"vcb{i}", np.array([lv.num_coarse, cin, -1]), np.int64)], f"h{i - 1}_vcb")
+        wt = lv.weight.transpose(0, 2, 1).reshape(s * cout, cin)
+        z = node("MatMul", [const(f"W{i}", wt), x], f"z{i}")  # (Vc, S*Cout, B): rows c * S + s
         z = node("Reshape", [z, const(f"zshape{i}", np.array([s * lv.num_coarse, -1]), np.int64)], f"z{i}_rows")
         inputs.append(helper.make_sparse_tensor_value_info(f"A{i}", TensorProto.FLOAT, [lv.num_fine, s * lv.num_coarse]))
         y = node("SparseToDenseMatMul", [f"A{i}", z], f"y{i}", domain="com.microsoft")
         x = node("Elu", [y], f"h{i}", alpha=f.elu_alpha) if lv.activation else y
     v = f.num_vertices
-    x = node("Reshape", [x, const("v_b_3", np.array([v, -1, 3]), np.int64)], "y_vb3")
-    node("Transpose", [x], "displacement", perm=[1, 0, 2])
+    x = node("Reshape", [x, const("v_3_b", np.array([v, 3, -1]), np.int64)], "y_v3b")
+    node("Transpose", [x], "displacement", perm=[2, 0, 1])
     graph = helper.make_graph(
         nodes, "s2d_sparse_fed",
         [helper.make_tensor_value_info("landmark_displacement", TensorProto.FLOAT, ["batch", k_in // 3, 3])] + inputs,
@@ -60,11 +59,15 @@ def sparse_model(f):
 
 
 def csr(lv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(values, column indices, row pointers)`` of a level's matrix (zero padding dropped)."""
-    rows, vals = lv.rows, lv.values
+    """``(values, column indices, row pointers)`` of a level's matrix (zero padding dropped), its columns the
+    rows ``c * S + s`` of the ``(V, C, B)`` layout's ``Z``."""
+    s, nc = lv.weight.shape[0], lv.num_coarse
+    rows, vals = (lv.rows % nc) * s + lv.rows // nc, lv.values
     keep = vals != 0.0
     indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
-    return vals[keep].astype(np.float32), rows[keep].astype(np.int64), indptr
+    cols, data = rows[keep], vals[keep]
+    order = np.lexsort((cols, np.repeat(np.arange(len(rows)), keep.sum(1))))  # columns sorted within each row
+    return data[order].astype(np.float32), cols[order].astype(np.int64), indptr
 
 
 class SparseFedDecoder:
