@@ -39,15 +39,17 @@ it too was no faster, see below). Alternatives
 measured and dropped (side by side with this graph, on the 5k and 11k faces): ``Mul`` +
 ``ReduceSum`` over either axis, one weighted ``Gather`` per term, ``FusedMatMul`` (transA), a dense ``A_k``
 for the coarse levels, dense tiles of 2-16 fine vertices sharing their gathered rows, bias Adds instead of
-the constant channel, one Gather + MatMul pair per level. Issue 13 goal 2 (on the ``(V, B, C)`` layout, 5k
-face): onnxruntime's ``SparseToDenseMatMul`` (contrib) with each ``A_k`` fed at run time as a CSR or COO
+the constant channel, one Gather + MatMul pair per level. Issue 13 goal 2 (5k face, and 11k where said; in
+either layout): onnxruntime's ``SparseToDenseMatMul`` (contrib) with each ``A_k`` fed at run time as a CSR or COO
 ``SparseTensor`` (``run_with_ort_values``; a sparse *initializer* is made dense at load), for every level or
-for any one of them: slower than the blocked Gathers at every level (``sparse_fed`` in
-``benchmarks.decoder_graphs``, :mod:`benchmarks.sparse_graph`); ``Z`` of the last level as one GEMM
+for any one of them: slower than the blocked Gathers at every level, ~2x in all (``sparse_fed`` in
+``benchmarks.decoder_graphs``, :mod:`benchmarks.sparse_graph`, also in the ``(V, C, B)`` layout, 5k and 11k); ``Z`` of the last level as one GEMM
 ``(V*B, C_in) x (C_in, S*3)`` + Transpose; block-diagonal weights so that 2-8 fine vertices share one MatMul
 (fewer, larger kernels); the last level sorted by its number of terms too (its un-permutation folded into the
 output Gather: 18 % fewer gathered rows there, the same time); per-block output transposes + one Concat
-instead of the output reorder; onnxruntime's graph-optimisation levels, arena and memory-pattern options;
+instead of the output reorder; the ELU as ``Max(x, Exp(Min(x, 0)) - 1)`` (the ELU is ~15 % of a run: an
+ablation without it; the four kernels took the same time); the first level as one dense MatMul (1-3 %, within
+noise); onnxruntime's graph-optimisation levels, arena and memory-pattern options;
 blocks of 4,000-24,000 floats and runs of 8-30 frames (16 frames and 12,000 floats stay the best or within
 noise in the ``(V, C, B)`` layout too).
 
