@@ -108,6 +108,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         graphs |= ({"fast": st.fast_decoder} if st.fast_decoder else {}) | ({"fused": fused} if fused else {})
         graphs |= {"fused_small": small} if small else {}
         out["peers"][name] = decode_peers(st, graphs, reps, DECODE_CHUNK)
+        out["peers"][name].pop("torch_eager_over_fused_small_graph", None)  # torch eager runs the full-size module
         fl = {}
         for g, path in graphs.items():
             flops = decoder_flops_per_frame(path)["total"]
