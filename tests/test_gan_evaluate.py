@@ -81,11 +81,15 @@ def test_quick_evaluation_end_to_end(tmp_path):
     assert set(rec) == {"classification_real_test", "specificity_real_mm", "diversity_real_mm", "onnx_runtime",
                         "torch_checkpoint", "diversity_ratio", "specificity_ratio", "classification_mean",
                         "composed_ratio_3", "composed_ratio_10", "composed_ratio_10_last_to_second", "checkpoint",
-                        "anchor_apex"}
+                        "anchor_apex", "specificity_training_replay_mm", "specificity_training_replay_ratio",
+                        "specificity_ratio_vs_training_replay", "specificity_frame0_floor_mm",
+                        "composed_ratio_10_last3_to_first3", "composed_slope_10", "composed_ratio_10_vs_alone",
+                        "composed_to_alone_slope_10"}
     for path in ("onnx_runtime", "torch_checkpoint"):
         res = rec[path]
         assert set(res) == {"classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
-                            "composed_long_error_by_transition_mm", "diversity_mm"}
+                            "composed_long_error_by_transition_mm", "composed_long_alone_error_by_transition_mm",
+                            "diversity_mm"}
         assert 0.0 <= res["classification_mean"] <= 1.0 and len(res["composed_error_by_transition_mm"]) == 3
         assert len(res["composed_long_error_by_transition_mm"]) == 10
         assert all(np.isfinite(v) and v >= 0 for k, v in res.items() if k.endswith("_mm") and not isinstance(v, list))
@@ -97,6 +101,11 @@ def test_quick_evaluation_end_to_end(tmp_path):
     long = run["composed_long_error_by_transition_mm"]
     assert rec["composed_ratio_10"] == pytest.approx(long[-1] / long[0])
     assert rec["composed_ratio_10_last_to_second"] == pytest.approx(long[-1] / long[1])
+    alone = run["composed_long_alone_error_by_transition_mm"]
+    assert alone[0] == pytest.approx(long[0], rel=1e-6)  # the first transition starts on the truth either way
+    assert rec["composed_ratio_10_vs_alone"] == pytest.approx(long[-1] / alone[-1])
+    assert rec["specificity_ratio_vs_training_replay"] == pytest.approx(
+        run["specificity_mean_mm"] / rec["specificity_training_replay_mm"])
     # the ONNX export and its checkpoint score alike through the same numpy composition
     for k in ("specificity_mean_mm", "diversity_mm"):
         assert rec["onnx_runtime"][k] == pytest.approx(rec["torch_checkpoint"][k], rel=1e-4)

@@ -42,6 +42,8 @@ import training.cache
 from export.export_generator import export_generator_checkpoint
 
 from . import metrics
+from .baselines import pair_baselines
+from .drift import drift_stats, standalone_error
 from .evaldata import EvalData, displacements, rig_data, synthetic_data
 from .generate import torch_callable
 from .report import PATH_NAMES, render
@@ -105,35 +107,23 @@ def generators(checkpoint: Path, onnx_path: Path) -> dict[str, GeneratorFn]:
 
 
 def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SAMPLES, seed: int = 0,
-                 anchor_apex: bool = True, compare_unanchored: bool = True) -> dict:
-    """All metrics of one rig for each generator path; returns the result record (with per-frame curves)."""
+                 anchor_apex: bool = True, compare_unanchored: bool = True, drift_detail: bool = True) -> dict:
+    """All metrics of one rig for each generator path; returns the result record (with per-frame curves).
+
+    ``drift_detail``: also play every transition of the long sequences alone (:mod:`training.gan.drift`).
+    """
     t0 = time.perf_counter()
     labels, protos, scale = data.train.labels, data.train.prototypes, data.train.neutral_scale_mm
     L = len(labels)
     ref = data.reference
     test_disp, train_disp = displacements(data.test), displacements(data.train)
-    all_disp = np.concatenate([train_disp, test_disp])  # diversity of the real data: all subjects
-    all_start = np.concatenate([data.train.start, data.test.start])
-    all_end = np.concatenate([data.train.end, data.test.end])
     rf = metrics.fit_classifier(train_disp, metrics.pair_classes(data.train.start, data.train.end, L), seed,
                                 trees=20 if samples < SAMPLES else 200)
     real_acc = float(np.mean(rf.predict(metrics.track_features(test_disp))
                              == metrics.pair_classes(data.test.start, data.test.end, L)))
     pairs = eval_pairs(L, seed=seed)
-    real_curves, div_real, skipped = [], [], 0
-    for a, b in pairs:
-        pool = all_disp[(all_start == a) & (all_end == b)]
-        div_real.append(metrics.mean_pairwise(pool) * scale)
-        held = test_disp[(data.test.start == a) & (data.test.end == b)]
-        pair_train = train_disp[(data.train.start == a) & (data.train.end == b)]
-        others = np.concatenate([pair_train, held])
-        skipped += len(held) == 0
-        if len(held) and len(others) > 1:
-            d = metrics.frame_distances(held, others)
-            tot, r = d.mean(-1), np.arange(len(held))
-            tot[r, len(pair_train) + r] = np.inf  # not its own neighbour
-            real_curves.append(d[r, np.argmin(tot, 1)].mean(axis=0) * scale)
-    real = np.mean(real_curves, axis=0) if real_curves else None
+    base = pair_baselines(data, pairs, scale)
+    real = None if base["specificity_real_curve"] is None else np.asarray(base["specificity_real_curve"])
     paths = {}
     for name, gen in gens.items():
         t1 = time.perf_counter()
@@ -157,6 +147,11 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
                                   anchor_apex)
             paths[name]["composed_long_error_by_transition_mm"] = by_transition(long)
             paths[name]["curves"]["composed_long"] = long.tolist()
+            if drift_detail:  # each transition alone from its ground-truth start, same noise (training.gan.drift)
+                alone = standalone_error(gen, data.composed_long, labels, protos, seed * 100000 + 7000, samples, scale,
+                                         anchor_apex)
+                paths[name]["composed_long_alone_error_by_transition_mm"] = by_transition(alone)
+                paths[name]["curves"]["composed_long_alone"] = alone.tolist()
         if anchor_apex and compare_unanchored:  # the same samples composed as before the apex anchor (drift)
             free = {key: composed_error(gen, cs, labels, protos, seed * 100000 + off, samples, scale, False)
                     for key, cs, off in (("composed", data.composed, 5000), ("composed_long", data.composed_long, 7000))
@@ -165,9 +160,8 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
             paths[name]["curves"].update({f"{k}_without_apex_anchor": v.tolist() for k, v in free.items()})
     return {
         "paths": paths, "classification_real_test": real_acc,
-        "specificity_real_mm": float(real.mean()) if real is not None else float("nan"),
-        "diversity_real_mm": float(np.nanmean(div_real)), "specificity_real_curve": None if real is None else real.tolist(),
-        "anchor_apex": anchor_apex, "pairs": len(pairs), "pairs_without_held_out": skipped, "samples_per_pair": samples,
+        "specificity_real_mm": float(real.mean()) if real is not None else float("nan"), **base,
+        "anchor_apex": anchor_apex, "pairs": len(pairs), "samples_per_pair": samples,
         "train_transitions": len(data.train), "test_transitions": len(data.test), "data_source": data.source,
         "eval_wall_s": time.perf_counter() - t0,
     }
@@ -231,14 +225,6 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
     return out
 
 
-def write_docs(results: dict, md: Path, command: str, quick: bool, sweep: dict | None = None,
-               before: dict | None = None) -> None:
-    """docs/gan.md: the Table 5 numbers, the goals (and those of an earlier generator, ``before``: the JSON of an
-    evaluation with ``--json docs/results/gan_before.json``), the drift comparison, the sweep, plots, wall times."""
-    md.parent.mkdir(parents=True, exist_ok=True)
-    md.write_text(render(results, command, quick, sweep, before))
-
-
 def goals(rec: dict, path: str = "onnx_runtime") -> dict:
     """The issue's goal numbers of one rig, on the runtime path: ratios to the real data, last/first composed error."""
     m = rec["paths"][path]
@@ -249,9 +235,21 @@ def goals(rec: dict, path: str = "onnx_runtime") -> dict:
                       ("composed_long_error_by_transition_mm", "composed_ratio_10")):
         if key in m:
             out[name] = m[key][-1] / m[key][0]
+    replay = rec.get("specificity_training_replay_mm")
+    if replay is not None:  # a perfect generator (training transitions replayed), scored like the samples
+        out["specificity_training_replay_mm"] = replay
+        out["specificity_training_replay_ratio"] = replay / rec["specificity_real_mm"]
+        out["specificity_ratio_vs_training_replay"] = m["specificity_mean_mm"] / replay
+        out["specificity_frame0_floor_mm"] = rec["specificity_frame0_floor_mm"]
     if "composed_long_error_by_transition_mm" in m:  # both transitions start on a generated end (the first on truth)
         long = m["composed_long_error_by_transition_mm"]
         out["composed_ratio_10_last_to_second"] = long[-1] / long[1]
+        st = drift_stats(long, m.get("composed_long_alone_error_by_transition_mm"))
+        out["composed_ratio_10_last3_to_first3"] = st["last3_to_first3"]
+        out["composed_slope_10"] = st["slope_per_transition"]  # fraction of the mean error per transition
+        if "ratio_vs_alone" in st:  # each transition's label pair divided out (training.gan.drift)
+            out["composed_ratio_10_vs_alone"] = st["ratio_vs_alone"]
+            out["composed_to_alone_slope_10"] = st["composed_to_alone_slope_after_first"]
     return out
 
 
@@ -295,7 +293,7 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
         earlier = json.loads(detail.read_text())
         results = {**{r: v for r, v in earlier.items() if r not in results and "goals" in v}, **results}
     keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
-            "composed_long_error_by_transition_mm", "diversity_mm")
+            "composed_long_error_by_transition_mm", "composed_long_alone_error_by_transition_mm", "diversity_mm")
     real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
     for v in results.values():
         if "paths" in v:
@@ -310,13 +308,21 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
 
 
 def render_docs(results: dict, md: Path, json_path: Path, command: str, quick: bool = False) -> None:
-    """``md`` from the results, with the sweep and the earlier generators' goals where their JSON files exist."""
+    """``md`` from the results, with the sweeps, the earlier generators' goals, the diagnosis evaluation and a
+    candidate where their JSON files exist beside ``json_path``."""
     extra = {}
-    for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json")):
+    for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json"),
+                      ("diagnosis", "gan_diagnosis_detail.json"), ("candidate", "gan_candidate_detail.json")):
         f = json_path.with_name(name)
-        if f.is_file() and not quick and f != json_path:
+        if f.is_file() and not quick and f != json_path and f != json_path.with_name(json_path.stem + "_detail.json"):
             extra[key] = json.loads(f.read_text())
-    write_docs(results, md, command, quick, **extra)
+            if key in ("diagnosis", "candidate"):
+                extra[key]["_json"] = f"docs/results/{name.replace('_detail', '')}"
+    if not quick:
+        extra["sweeps_v3"] = {f"docs/results/{f.name}": json.loads(f.read_text())
+                              for f in sorted(json_path.parent.glob("gan_sweep_v3_*.json"))}
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(render(results, command, quick, **extra))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import report_diagnosis as rd
+
 PATH_NAMES = {"onnx_runtime": "ONNX export via the runtime", "torch_checkpoint": "torch checkpoint, same numpy path"}
 
 _METHOD = """\
@@ -191,7 +193,10 @@ diversity gained, and was used for the full runs. Every change that raised diver
 specificity in these short runs."""
 
 
-def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None) -> str:
+def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None,
+           diagnosis: dict | None = None, sweeps_v3: dict | None = None, candidate: dict | None = None) -> str:
+    """docs/gan.md; ``diagnosis`` / ``candidate``: detail records of further evaluations (their JSON file's
+    name under ``"_json"``), ``sweeps_v3``: the v3 sweep JSON per file name (:mod:`training.gan.report_diagnosis`)."""
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
     if quick:
         lines += ["> **Quick run** (synthetic stand-in data, a few iterations): a smoke test of the pipeline, "
@@ -219,6 +224,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   "what the composition alone changes.", ""]
         lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
                          if "skipped" not in r})[3:]
+    if candidate:
+        lines += [""] + rd.goals_section(candidate, candidate["_json"], "A candidate from the v3 sweep (not shipped)")
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
               "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
@@ -247,6 +254,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   f"transitions ({'grows' if comp[-1] > 1.1 * comp[0] else 'stays flat'}, last/first "
                   f"{comp[-1] / comp[0]:.2f}).", ""]
     lines += _DRIFT.splitlines() + [""] + _drift_table(results) + [""] + _LEFT.splitlines() + [""]
+    if diagnosis:
+        lines += rd.baselines_section(diagnosis, diagnosis["_json"]) + rd.drift_section(diagnosis, diagnosis["_json"])
     for rig, r in results.items():
         if "skipped" in r or not r.get("specificity_real_curve"):
             continue
@@ -274,7 +283,7 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
         lines.append("")
-    lines += _sweep(sweep) + [_METHOD, _API, _METRICS, "## Reproduce", "",
+    lines += _sweep(sweep) + rd.sweep_section(sweeps_v3 or {}) + [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
               "--iters N --batch 64 --lr 5e-4 --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", "",

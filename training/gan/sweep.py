@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
 import torch
 
 from .evaldata import rig_data
-from .evaluate import REPO, cache_root, evaluate_rig
+from .evaluate import REPO, cache_root, evaluate_rig, goals
 from .generate import torch_callable
 from .train import TrainConfig, load_checkpoint, load_generator, train
 
@@ -32,19 +33,31 @@ VARIANTS = {
     "ms1": {"alpha_div": 1.0},
     "nearest4": {"rec_samples": 4},
     "nearest8": {"rec_samples": 8},
+    # issue 14, v3: between the paper's loss (rec_samples 1) and the v2 runs (rec_samples 8, 1000 iterations)
+    "nearest2": {"rec_samples": 2},
+    "nearest3": {"rec_samples": 3},
+    "nearest8_rec20": {"rec_samples": 8, "alpha_rec": 20.0},  # nearest8 with the L1 weight doubled
+    "nearest4_rec20": {"rec_samples": 4, "alpha_rec": 20.0},  # nearest4 with the L1 weight doubled
+    "ms03": {"alpha_div": 0.3},
 }
 
 
-def score(data, checkpoint: Path, samples: int) -> dict:
-    # composed without the apex anchor: the training variants compared on the composition they were first scored on
+def score(data, checkpoint: Path, samples: int, anchor_apex: bool = False) -> dict:
+    """The goal numbers of one checkpoint (torch path, ``samples`` per pair, a 20-tree classifier).
+
+    ``anchor_apex`` False: the composition the first sweep was scored on (``docs/results/gan_sweep.json``);
+    True: the runtime's (``FaceMotion.generate``), as the goals are stated.
+    """
+    t0 = time.perf_counter()
     rec = evaluate_rig(data, {"torch": torch_callable(load_generator(load_checkpoint(checkpoint)))}, samples=samples,
-                       anchor_apex=False, compare_unanchored=False)
+                       anchor_apex=anchor_apex, compare_unanchored=False)
     m = rec["paths"]["torch"]
-    return {"diversity_ratio": m["diversity_mm"] / rec["diversity_real_mm"],
-            "specificity_ratio": m["specificity_mean_mm"] / rec["specificity_real_mm"],
-            "classification_mean": m["classification_mean"],
-            "composed_error_by_transition_mm": m["composed_error_by_transition_mm"],
-            "diversity_mm": m["diversity_mm"], "specificity_mean_mm": m["specificity_mean_mm"]}
+    out = {**goals(rec, "torch"),
+           "composed_error_by_transition_mm": m["composed_error_by_transition_mm"],
+           "diversity_mm": m["diversity_mm"], "specificity_mean_mm": m["specificity_mean_mm"]}
+    if "composed_long_error_by_transition_mm" in m:
+        out["composed_long_error_by_transition_mm"] = m["composed_long_error_by_transition_mm"]
+    return {**out, "score_wall_s": round(time.perf_counter() - t0, 1)}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -52,8 +65,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rig", default="ours")
     ap.add_argument("--base", type=Path, required=True, help="checkpoint every variant starts from")
     ap.add_argument("--iters", type=int, default=120)
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--ladder", default=None,
+                    help="score each variant after each of these iteration counts (e.g. 150,300: one run, resumed); "
+                         "default: --iters only")
+    ap.add_argument("--variants", default="control,rec1,rec0,ms1,nearest4,nearest8")
+    ap.add_argument("--reference", action="append", default=[], metavar="NAME=CKPT",
+                    help="also score this checkpoint as is (e.g. v2=<cache>/gan-v2/ours/final.pt)")
     ap.add_argument("--samples", type=int, default=32)
+    ap.add_argument("--anchor-apex", action="store_true",
+                    help="compose with the runtime's apex anchor (the goals' composition); default off, as the first sweep")
     ap.add_argument("--out", type=Path, default=None, help="run folders (default <cache>/gan-sweep/<rig>)")
     ap.add_argument("--json", type=Path, default=REPO / "docs" / "results" / "gan_sweep.json")
     args = ap.parse_args(argv)
@@ -61,29 +81,50 @@ def main(argv: list[str] | None = None) -> None:
     out = args.out or (cache_root().parent / "gan-sweep" / args.rig)
     data = rig_data(args.rig, cache_root() / args.rig)
     base = load_checkpoint(args.base)["config"]
-    results = {"rig": args.rig, "base": str(args.base), "iters": args.iters, "samples": args.samples,
-               "base_config": base, "runs": {}}
+    ladder = [int(x) for x in args.ladder.split(",")] if args.ladder else [args.iters]
+    results = {"rig": args.rig, "base": str(args.base), "iters": ladder[-1] if args.ladder else args.iters,
+               "samples": args.samples, "base_config": base, "runs": {}}
+    if args.ladder:
+        results["ladder"] = ladder
+    if args.anchor_apex:
+        results["anchor_apex"] = True
+    same = ("rig", "base", "iters", "samples", "ladder", "anchor_apex")
     if args.json.is_file():  # add to an earlier sweep of the same base (same settings)
         old = json.loads(args.json.read_text())
-        if all(old.get(k) == results[k] for k in ("rig", "base", "iters", "samples")):
+        if all(old.get(k) == results.get(k) for k in same):
             results = old
     t0 = time.perf_counter() - results.get("wall_s", 0.0)
-    if "base" not in results["runs"]:
-        results["runs"]["base"] = {"changed": {}, "train_wall_s": 0.0, **score(data, args.base, args.samples)}
-        print("base", results["runs"]["base"], flush=True)
-    for name in args.variants.split(","):
+
+    def write() -> None:
+        results["wall_s"] = round(time.perf_counter() - t0, 1)
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+
+    refs = [("base", str(args.base))] + [tuple(r.split("=", 1)) for r in args.reference]
+    for name, ck in refs:
+        if name not in results["runs"]:
+            results["runs"][name] = {"changed": {}, "checkpoint": ck, "train_wall_s": 0.0,
+                                     **score(data, Path(ck), args.samples, args.anchor_apex)}
+            print(name, results["runs"][name], flush=True)
+            write()
+    for name in [v for v in args.variants.split(",") if v]:
         change = VARIANTS[name]
-        cfg = TrainConfig(iters=args.iters, batch=base["batch"], lr=base["lr"], seed=1,
+        cfg = TrainConfig(iters=ladder[0], batch=base["batch"], lr=base["lr"], seed=1,
                           alpha_rec=base["alpha_rec"], ckpt_every=10**9, init=str(args.base))
         for k, v in change.items():
             setattr(cfg, k, v)
-        t1 = time.perf_counter()
-        ck = train(data.train, out / name, cfg, command=f"training.gan.sweep {name}", progress=False)
-        results["runs"][name] = {"changed": change, "train_wall_s": round(time.perf_counter() - t1, 1),
-                                 **score(data, ck, args.samples)}
-        print(name, results["runs"][name], flush=True)
-        results["wall_s"] = round(time.perf_counter() - t0, 1)
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
+        wall = 0.0
+        for i, iters in enumerate(ladder):
+            key = f"{name}@{iters}" if args.ladder else name
+            cfg.iters = iters
+            t1 = time.perf_counter()
+            ck = train(data.train, out / name, cfg, resume=i > 0, command=f"training.gan.sweep {name}", progress=False)
+            wall += time.perf_counter() - t1
+            if args.ladder:  # keep each rung's generator (final.pt is the next rung's start)
+                ck = Path(shutil.copy(ck, ck.with_name(f"final_{iters}.pt")))
+            results["runs"][key] = {"changed": change, "iterations": iters, "checkpoint": str(ck),
+                                    "train_wall_s": round(wall, 1), **score(data, ck, args.samples, args.anchor_apex)}
+            print(key, results["runs"][key], flush=True)
+            write()
 
 
 if __name__ == "__main__":
