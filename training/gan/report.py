@@ -95,8 +95,7 @@ def _f(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
-GOALS = {"diversity_ratio": (">=", 0.7), "specificity_ratio": ("<=", 1.2), "classification_mean": (">=", 0.95),
-         "composed_ratio_3": ("<=", 1.1), "composed_ratio_10": ("<=", 1.1)}
+GOALS = rd.GOALS
 
 _DRIFT = """\
 **Drift (issue 14, goal 2).** The generator is conditioned on the label pair only: its motion `A -> B` is the

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+GOALS = {"diversity_ratio": (">=", 0.7), "specificity_ratio": ("<=", 1.2), "classification_mean": (">=", 0.95),
+         "composed_ratio_3": ("<=", 1.1), "composed_ratio_10": ("<=", 1.1)}  # issue 14
+
 
 def _f(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
@@ -102,8 +105,6 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
 
 def goals_section(detail: dict, name: str, title: str) -> list[str]:
     """The goal numbers of an evaluated generator (e.g. a candidate), runtime path, with met / missed."""
-    from .report import GOALS
-
     rows = _rigs(detail)
     if not rows:
         return []
