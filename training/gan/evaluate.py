@@ -209,6 +209,9 @@ def plot(rec: dict, rig: str, img_dir: Path) -> list[Path]:
             comp = p["curves"][key]
             ax.plot(comp, styles[name], label=PATH_NAMES[name])
         first = next(iter(rec["paths"].values()))["curves"]
+        if f"{key}_alone" in first:  # each transition alone from its ground-truth start (training.gan.drift)
+            ax.plot(first[f"{key}_alone"], "-.", color="tab:green", lw=0.9,
+                    label=f"{PATH_NAMES[next(iter(rec['paths']))]}, each transition alone")
         if f"{key}_without_apex_anchor" in first:
             ax.plot(first[f"{key}_without_apex_anchor"], "--", color="grey",
                     label=f"{PATH_NAMES[next(iter(rec['paths']))]}, without the apex anchor")

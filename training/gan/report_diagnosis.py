@@ -76,6 +76,9 @@ def drift_section(detail: dict, name: str) -> list[str]:
                    f"{_f(a[-1] / a[0])} | {_f(g['composed_ratio_10_last3_to_first3'])} | "
                    f"{_f(g['composed_slope_10'], 3)} | {_f(g['composed_ratio_10_vs_alone'])} | "
                    f"{_f(g['composed_to_alone_slope_10'], 3)} |")
+    out.append("")
+    for _rig, r in rows:
+        out += [f"![{img.split('/')[-1]}]({img.removeprefix('docs/')})" for img in r.get("images", []) if "composed" in img]
     return out + [""]
 
 
@@ -89,15 +92,19 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
         return []
     out = ["## Closer to all goals at once: the v3 one-change runs (`python -m training.gan.sweep`)", ""]
     for path, s in sorted(sweeps.items()):
-        out += [f"**{s['rig']}** (`{path}`): every run fine-tunes `{s['base']}` (the paper's loss, `base`) with one "
+        out += [f"**{s['rig']}** (`{path}`, written by `{s.get('command', 'python -m training.gan.sweep')}`): every run fine-tunes `{s['base']}` (the paper's loss, `base`) with one "
                 f"setting changed, scored after each of {s.get('ladder', [s['iters']])} iterations (one run, resumed); "
                 f"torch path, {s['samples']} samples per pair, a 20-tree classifier (accuracies read lower than the "
-                "200-tree evaluation), composed with the runtime's apex anchor. Sweep wall time "
-                f"{_f(s.get('wall_s'), 0)} s.", "",
+                "200-tree evaluation), composed with the runtime's apex anchor; rows without a change are checkpoints "
+                "scored as they are (`base`, and the references given with `--reference`). The training replay "
+                "(a perfect generator) scores `specificity_ratio` "
+                f"{_f(s['runs']['base'].get('specificity_training_replay_ratio'))} on this rig. Sweep wall time "
+                f"{_f(s.get('wall_s'), 0)} s (shared machine).", "",
                 "| run | changed | iterations | " + " | ".join(f"`{k}`" for k in _SWEEP_KEYS) + " | train wall s |",
                 "|---|---|---|" + "---|" * len(_SWEEP_KEYS) + "---|"]
         for name, r in s["runs"].items():
-            out.append(f"| {name} | {r['changed'] or '-'} | {r.get('iterations', '-')} | "
+            what = r["changed"] or (f"checkpoint `{r['checkpoint']}`" if r.get("checkpoint") else "-")
+            out.append(f"| {name} | {what} | {r.get('iterations', '-')} | "
                        + " | ".join(_f(r.get(k)) for k in _SWEEP_KEYS) + f" | {_f(r['train_wall_s'], 0)} |")
         out.append("")
     return out

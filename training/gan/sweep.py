@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -94,12 +96,14 @@ def main(argv: list[str] | None = None) -> None:
         if all(old.get(k) == results.get(k) for k in same):
             results = old
     t0 = time.perf_counter() - results.get("wall_s", 0.0)
+    results["command"] = "python -m training.gan.sweep " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
 
     def write() -> None:
         results["wall_s"] = round(time.perf_counter() - t0, 1)
         args.json.write_text(json.dumps(results, indent=1) + "\n")
 
     refs = [("base", str(args.base))] + [tuple(r.split("=", 1)) for r in args.reference]
+    write()
     for name, ck in refs:
         if name not in results["runs"]:
             results["runs"][name] = {"changed": {}, "checkpoint": ck, "train_wall_s": 0.0,
@@ -108,6 +112,8 @@ def main(argv: list[str] | None = None) -> None:
             write()
     for name in [v for v in args.variants.split(",") if v]:
         change = VARIANTS[name]
+        if all((f"{name}@{n}" if args.ladder else name) in results["runs"] for n in ladder):
+            continue  # measured by an earlier call with the same settings
         cfg = TrainConfig(iters=ladder[0], batch=base["batch"], lr=base["lr"], seed=1,
                           alpha_rec=base["alpha_rec"], ckpt_every=10**9, init=str(args.base))
         for k, v in change.items():
