@@ -96,6 +96,7 @@ def test_drift_stats_flag_a_trend_and_divide_out_the_label_pairs():
     st = drift_stats(hard_last, alone)
     assert st["ratio_vs_alone"] == pytest.approx(1.2)  # 3.0 / 2.5 against 1.0 / 1.0
     assert st["composed_to_alone"][0] == pytest.approx(1.0)
+    assert st["last_to_second_vs_alone"] == pytest.approx(1.2 / 1.2)  # no growth after the first transition
     assert st["last3_to_first3"] == pytest.approx(np.mean(hard_last[-2:]) / np.mean(hard_last[:2]))
     growing = drift_stats([1.0, 1.5, 2.0, 2.5, 3.0], [1.0] * 5)
     assert growing["composed_to_alone_slope_after_first"] > 0.1 and growing["ratio_vs_alone"] == pytest.approx(3.0)

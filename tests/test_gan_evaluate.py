@@ -84,7 +84,7 @@ def test_quick_evaluation_end_to_end(tmp_path):
                         "anchor_apex", "specificity_training_replay_mm", "specificity_training_replay_ratio",
                         "specificity_ratio_vs_training_replay", "specificity_frame0_floor_mm",
                         "composed_ratio_10_last3_to_first3", "composed_slope_10", "composed_ratio_10_vs_alone",
-                        "composed_to_alone_slope_10"}
+                        "composed_to_alone_slope_10", "composed_to_alone_10_last_to_second"}
     for path in ("onnx_runtime", "torch_checkpoint"):
         res = rec[path]
         assert set(res) == {"classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
@@ -104,6 +104,7 @@ def test_quick_evaluation_end_to_end(tmp_path):
     alone = run["composed_long_alone_error_by_transition_mm"]
     assert alone[0] == pytest.approx(long[0], rel=1e-6)  # the first transition starts on the truth either way
     assert rec["composed_ratio_10_vs_alone"] == pytest.approx(long[-1] / alone[-1])
+    assert rec["composed_to_alone_10_last_to_second"] == pytest.approx((long[-1] / alone[-1]) / (long[1] / alone[1]))
     assert rec["specificity_ratio_vs_training_replay"] == pytest.approx(
         run["specificity_mean_mm"] / rec["specificity_training_replay_mm"])
     # the ONNX export and its checkpoint score alike through the same numpy composition

@@ -11,7 +11,8 @@ so one hard pair at either end moves it. Two statements that do not:
   label pair's own difficulty divides out: ``composed / alone`` per transition is 1 for the first
   transition (both start on the ground truth) and, without drift, flat over the later ones (each starts on
   a generated end, one transition's miss). ``composed_ratio_10_vs_alone`` is the last transition's ratio
-  over the first's, the label-matched reading of ``composed_ratio_10``.
+  over the first's, the label-matched reading of ``composed_ratio_10``; ``last_to_second_vs_alone`` the last
+  over the second's (both start on a generated end: what accumulates beyond one transition's miss).
 """
 
 from __future__ import annotations
@@ -61,5 +62,6 @@ def drift_stats(composed: list[float], alone: list[float] | None = None) -> dict
     if alone is not None:
         ratio = c / np.asarray(alone, np.float64)
         out.update(composed_to_alone=ratio.tolist(), ratio_vs_alone=float(ratio[-1] / ratio[0]),
+                   last_to_second_vs_alone=float(ratio[-1] / ratio[1]) if len(ratio) > 2 else float("nan"),
                    composed_to_alone_slope_after_first=relative_slope(ratio[1:]))
     return out

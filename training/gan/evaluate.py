@@ -252,6 +252,7 @@ def goals(rec: dict, path: str = "onnx_runtime") -> dict:
         out["composed_slope_10"] = st["slope_per_transition"]  # fraction of the mean error per transition
         if "ratio_vs_alone" in st:  # each transition's label pair divided out (training.gan.drift)
             out["composed_ratio_10_vs_alone"] = st["ratio_vs_alone"]
+            out["composed_to_alone_10_last_to_second"] = st["last_to_second_vs_alone"]
             out["composed_to_alone_slope_10"] = st["composed_to_alone_slope_after_first"]
     return out
 
@@ -295,6 +296,14 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
     if not quick and detail.is_file():  # rigs not evaluated this time keep their earlier records
         earlier = json.loads(detail.read_text())
         results = {**{r: v for r, v in earlier.items() if r not in results and "goals" in v}, **results}
+    write_json(results, json_path)
+    render_docs(results, md, json_path, command, quick)
+    return results
+
+
+def write_json(results: dict, json_path: Path) -> None:
+    """The summary JSON (per rig the goal numbers of :func:`goals`, recomputed from the measured lists, then the
+    real baselines and each path's metrics) and the detail JSON beside it (``<stem>_detail.json``)."""
     keys = ("classification_mean", "specificity_mean_mm", "composed_error_by_transition_mm",
             "composed_long_error_by_transition_mm", "composed_long_alone_error_by_transition_mm", "diversity_mm")
     real = ("classification_real_test", "specificity_real_mm", "diversity_real_mm")
@@ -305,9 +314,7 @@ def run(rigs: list[str], quick: bool, runs: Path, iters: int, md: Path, json_pat
                                           **{p: {k: m[k] for k in keys if k in m} for p, m in v["paths"].items()},
                                           "checkpoint": v.get("checkpoint"), "anchor_apex": v.get("anchor_apex")})
                                      if "skipped" not in v else v for r, v in results.items()}, indent=2) + "\n")
-    detail.write_text(json.dumps(results, indent=1) + "\n")
-    render_docs(results, md, json_path, command, quick)
-    return results
+    json_path.with_name(json_path.stem + "_detail.json").write_text(json.dumps(results, indent=1) + "\n")
 
 
 def render_docs(results: dict, md: Path, json_path: Path, command: str, quick: bool = False) -> None:
@@ -346,10 +353,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--img-dir", type=Path, default=REPO / "docs" / "img")
     ap.add_argument("--render-only", action="store_true",
                     help="only re-render --md from the JSON files of earlier evaluations (nothing is measured)")
+    ap.add_argument("--regoal", action="store_true",
+                    help="recompute the goal numbers of --json from its detail file (nothing is measured), then render")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    if args.render_only:
+    if args.render_only or args.regoal:
         detail = args.json.with_name(args.json.stem + "_detail.json")
+        if args.regoal:
+            write_json(json.loads(detail.read_text()), args.json)
         render_docs(json.loads(detail.read_text()), args.md, args.json, "python -m training.gan.evaluate (per rig below)")
         return
     rigs = ["synthetic"] if args.quick else [r for r in args.rigs.split(",") if r]

@@ -18,6 +18,15 @@ def _f(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
+_SHORT = {"diversity_ratio": "div", "specificity_ratio": "spec", "classification_mean": "class",
+          "composed_ratio_3": "c3", "composed_ratio_10": "c10"}
+
+
+def met(g: dict) -> list[str]:
+    """The goals of :data:`GOALS` that the numbers ``g`` meet (short names)."""
+    return [_SHORT[k] for k, (op, v) in GOALS.items() if k in g and (g[k] >= v if op == ">=" else g[k] <= v)]
+
+
 def _rigs(detail: dict) -> list[tuple[str, dict]]:
     return [(rig, r) for rig, r in detail.items() if isinstance(r, dict) and "paths" in r]
 
@@ -48,7 +57,23 @@ def baselines_section(detail: dict, name: str) -> list[str]:
                    f"{_f(m['specificity_mean_mm'])} | {_f(g['specificity_ratio'])} | "
                    f"{_f(g['specificity_ratio_vs_training_replay'])} | {_f(real[0])} / {_f(rep[0])} / {_f(gen[0])} / "
                    f"{_f(r['specificity_frame0_floor_mm'])} |")
-    return out + [""]
+    out.append("")
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        real, rep, gen = r["specificity_real_curve"], r["specificity_training_replay_curve"], m["curves"]["specificity"]
+        pairs = len(r.get("specificity_real_curve") or []) and 156  # 13 labels: 156 ordered pairs
+        out += [f"* **{rig}**: a generator that plays the training transitions back scores `specificity_ratio` "
+                f"{_f(g['specificity_training_replay_ratio'])}, above the 1.2 goal: its candidates are the ~"
+                f"{r['test_transitions'] / pairs:.1f} held-out transitions of a pair, the real spread's ~"
+                f"{(r['train_transitions'] + r['test_transitions']) / pairs - 1:.1f} other real ones. At frame 0 the real "
+                f"spread is {_f(real[0])} mm; every generated sample starts on the prototype, {_f(r['specificity_frame0_floor_mm'])} mm "
+                f"from the nearest held-out start (the floor), and scores {_f(gen[0])} mm there (the replay "
+                f"{_f(rep[0])} mm: the prototype, a mean, lies nearer the held-out starts than one subject's apex). The gap opens towards the end: at "
+                f"the last frame generated {_f(gen[-1])} mm, replay {_f(rep[-1])} mm, real {_f(real[-1])} mm. Like for like, "
+                f"the generator sits {_f(g['specificity_ratio_vs_training_replay'])}x the replay "
+                "(`specificity_ratio_vs_training_replay`). Evaluated by "
+                f"`{r.get('evaluate_command')}`: {_f(r['eval_wall_s'], 0)} s for both generator paths (shared machine).", ""]
+    return out
 
 
 def drift_section(detail: dict, name: str) -> list[str]:
@@ -64,10 +89,13 @@ def drift_section(detail: dict, name: str) -> list[str]:
            "ground truth). `composed_ratio_10_vs_alone` is the last transition's composed / alone over the "
            "first's; `composed_slope_10` the least-squares slope of the composed error against the transition "
            "index as a fraction of its mean, `composed_to_alone_slope_10` the same for composed / alone over "
-           f"transitions 2-10. Numbers: `{name}`.", "",
+           "transitions 2-10, `composed_to_alone_10_last_to_second` composed / alone of the last transition over the "
+           "second's (both start on a generated end, the label pairs divided out: what accumulates beyond one "
+           f"transition's miss). Numbers: `{name}`.", "",
            "| rig | composed mm by transition | alone mm by transition | composed / alone | `composed_ratio_10` | "
            "alone last/first | last3/first3 | `composed_slope_10` | `composed_ratio_10_vs_alone` | "
-           "`composed_to_alone_slope_10` |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "`composed_to_alone_slope_10` | `composed_to_alone_10_last_to_second` |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for rig, r in rows:
         g, m = r["goals"], r["paths"]["onnx_runtime"]
         c, a = m["composed_long_error_by_transition_mm"], m["composed_long_alone_error_by_transition_mm"]
@@ -75,8 +103,23 @@ def drift_section(detail: dict, name: str) -> list[str]:
                    f"{', '.join(_f(x / y) for x, y in zip(c, a))} | {_f(g['composed_ratio_10'])} | "
                    f"{_f(a[-1] / a[0])} | {_f(g['composed_ratio_10_last3_to_first3'])} | "
                    f"{_f(g['composed_slope_10'], 3)} | {_f(g['composed_ratio_10_vs_alone'])} | "
-                   f"{_f(g['composed_to_alone_slope_10'], 3)} |")
+                   f"{_f(g['composed_to_alone_slope_10'], 3)} | {_f(g.get('composed_to_alone_10_last_to_second'))} |")
     out.append("")
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        c, a = m["composed_long_error_by_transition_mm"], m["composed_long_alone_error_by_transition_mm"]
+        out += [f"* **{rig}**: `composed_ratio_10` {_f(g['composed_ratio_10'])} = the label pairs' own last/first "
+                f"{_f(a[-1] / a[0])} (alone) x the last transition's composed / alone {_f(c[-1] / a[-1])} (it starts on a "
+                "generated end, the first on the ground truth). Composed / alone of the last transition over the second's, "
+                f"both on generated ends: {_f(g['composed_to_alone_10_last_to_second'])}; its slope over transitions 2-10 "
+                f"{_f(100 * g['composed_to_alone_slope_10'], 1)} % of the mean per transition. The 7th transition's spike "
+                f"is the label pairs': alone it is {_f(a[6])} mm against a median {_f(float(np.median(a)))} mm.", ""]
+    out += ["With the apex anchor a transition depends on the noise of the previous transition and its own only "
+            "(`tests/test_gan_baselines.py::test_apex_anchor_forgets_all_but_the_previous_transition`): an offset "
+            "cannot accumulate, the error of a later transition is its label pair's plus one generated end's miss. "
+            "The 7th transitions of the five 10-transition sequences are bareteeth -> neutral, lips_up -> mouth_down, "
+            "mouth_open -> mouth_extreme, lips_back -> high_smile and mouth_open -> high_smile (`evaldata.sequences`, "
+            "seed 0).", ""]
     for _rig, r in rows:
         out += [f"![{img.split('/')[-1]}]({img.removeprefix('docs/')})" for img in r.get("images", []) if "composed" in img]
     return out + [""]
@@ -100,12 +143,13 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
                 "(a perfect generator) scores `specificity_ratio` "
                 f"{_f(s['runs']['base'].get('specificity_training_replay_ratio'))} on this rig. Sweep wall time "
                 f"{_f(s.get('wall_s'), 0)} s (shared machine).", "",
-                "| run | changed | iterations | " + " | ".join(f"`{k}`" for k in _SWEEP_KEYS) + " | train wall s |",
-                "|---|---|---|" + "---|" * len(_SWEEP_KEYS) + "---|"]
+                "| run | changed | iterations | " + " | ".join(f"`{k}`" for k in _SWEEP_KEYS) + " | goals met | train wall s |",
+                "|---|---|---|" + "---|" * len(_SWEEP_KEYS) + "---|---|"]
         for name, r in s["runs"].items():
             what = r["changed"] or (f"checkpoint `{r['checkpoint']}`" if r.get("checkpoint") else "-")
             out.append(f"| {name} | {what} | {r.get('iterations', '-')} | "
-                       + " | ".join(_f(r.get(k)) for k in _SWEEP_KEYS) + f" | {_f(r['train_wall_s'], 0)} |")
+                       + " | ".join(_f(r.get(k), 3) for k in _SWEEP_KEYS) + f" | {', '.join(met(r)) or '-'} | "
+                       f"{_f(r['train_wall_s'], 0)} |")
         out.append("")
     return out
 
