@@ -49,7 +49,13 @@ _API = """\
   CLI `python -m training.gan.train --transitions X.npz --out DIR [--iters --batch --lr --seed --resume
   --max-minutes --alpha-rec --alpha-div --rec-samples --init CKPT]`, unchanged under `torchrun --nproc_per_node K`.
 * `python -m training.gan.sweep --rig R --base CKPT --iters N [--variants control,rec1,rec0,ms1,nearest4,nearest8]`:
-  the one-change runs (`docs/results/gan_sweep.json`).
+  the one-change runs (`docs/results/gan_sweep.json`); `--ladder 150,300` scores each variant after each
+  iteration count (one run, resumed; `final_<n>.pt` kept), `--reference NAME=CKPT` scores a checkpoint as it is,
+  `--anchor-apex` composes as the runtime does, `--json` (the v3 runs: `docs/results/gan_sweep_v3_<rig>.json`).
+  A second call with the same settings adds to the JSON and skips what it has.
+* `python -m training.gan.evaluate --runs DIR --json J --md M --img-dir I` evaluates `DIR/<rig>/final.pt`
+  into other files (the diagnosis `docs/results/gan_diagnosis.json`, a candidate `docs/results/gan_candidate.json`);
+  `--render-only` re-renders `docs/gan.md`, `--regoal` recomputes the goal numbers of `--json` from its detail file.
 * `training.gan.train.load_generator(checkpoint) -> nn.Module` with the ONNX contract
   `forward(z f32 (B,128), start i64 (B,), end i64 (B,)) -> (srvf f32 (B,29,68,3) unit, amplitude f32 (B,))`
   (`exp_p` inside, `p` a buffer); exports with `torch.onnx.export(..., dynamo=False, opset_version=17)`.
@@ -88,6 +94,15 @@ exist as the synthesiser's ground truth). The split is by subject (the last 3 of
   that both start on a generated end.
 * **Diversity**: mean pairwise distance of the 64 samples of a pair; *real*: of all real transitions of the
   pair (all subjects).
+* **Baselines** (`training.gan.baselines`, data only): the *training replay* scores each training transition
+  of a pair as a generated sample is scored (nearest held-out): `specificity_training_replay_mm`, its ratio to
+  the real spread `specificity_training_replay_ratio` (what a perfect generator gets on `specificity_ratio`), and
+  `specificity_ratio_vs_training_replay` = generated / replay; `specificity_frame0_floor_mm`: the prototype start
+  to the nearest held-out start, mean over pairs.
+* **Drift** (`training.gan.drift`): every transition of the 10-transition sequences also alone from its
+  ground-truth start (same noise): `composed_ratio_10_vs_alone`, `composed_to_alone_10_last_to_second`,
+  `composed_to_alone_slope_10`, and on the composed errors alone `composed_ratio_10_last3_to_first3`,
+  `composed_slope_10` (least-squares slope per transition / mean).
 """
 
 

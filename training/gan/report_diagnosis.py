@@ -151,7 +151,23 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
                        + " | ".join(_f(r.get(k), 3) for k in _SWEEP_KEYS) + f" | {', '.join(met(r)) or '-'} | "
                        f"{_f(r['train_wall_s'], 0)} |")
         out.append("")
-    return out
+    return out + _SWEEP_READING.splitlines() + [""]
+
+
+_SWEEP_READING = """\
+Reading: every run lies on one trade-off. What raises `diversity_ratio` lowers `classification_mean` and
+raises `specificity_ratio` (and `composed_ratio_10`: the later transitions start on more diverse ends); the
+number of nearest samples m (`rec_samples`) sets where on it a run lands, within 150 iterations (300
+add a little diversity), and doubling the L1 weight at m = 8 (`nearest8_rec20`) moves back along it (less
+diversity, better accuracy and composed ratios) rather than off it. Against the training-replay baseline the
+generators sit 1.04-1.35x (`specificity_ratio_vs_training_replay`); `specificity_ratio` <= 1.2 is below what
+replaying the training transitions scores (1.37 ours, 1.39 ict): a generator that reproduced the training
+distribution exactly would miss it, only samples that sit nearer the held-out transitions than the training
+transitions do (collapsed towards each pair's centre, the opposite of the diversity goal) could meet it.
+On ours `nearest8_rec20@300` is the one run that meets diversity and both composed goals at once (three of
+five at this sample count, the shipped and v2 generators two each). On ict the runs with diversity >= 0.7 (v2,
+`nearest8`) read `composed_ratio_10` 1.09-1.12 here (v2 1.107 in the full evaluation) and all lose accuracy
+against the shipped generator, whose 200-tree accuracy meets 95 %: no ict run beats both."""
 
 
 def goals_section(detail: dict, name: str, title: str) -> list[str]:
@@ -159,7 +175,13 @@ def goals_section(detail: dict, name: str, title: str) -> list[str]:
     rows = _rigs(detail)
     if not rows:
         return []
-    out = [f"### {title}", "", f"Numbers: `{name}` (full evaluation, 64 samples per pair, 200-tree classifier).", "",
+    out = [f"### {title}", "", f"Numbers: `{name}` (full evaluation, 64 samples per pair, 200-tree classifier, "
+           "the same evaluation as the two tables above: the v2 generators in `docs/results/gan.json`, the shipped "
+           "ones in `docs/results/gan_before.json`). A sweep run's checkpoint is copied to `<runs>/<rig>/final.pt` "
+           "and evaluated with `python -m training.gan.evaluate --rigs <rig> --runs <runs> --json "
+           f"{name} --md <elsewhere> --img-dir docs/img/gan_candidate`; the sweep trains with `--seed 1`, so the "
+           "run is `python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out DIR --batch 64 "
+           "--lr 5e-4 --seed 1 --init <cache>/gan/<rig>/final.pt` plus its change and `--iters`.", "",
            "| rig | checkpoint | " + " | ".join(f"{k} (goal {op} {v})" for k, (op, v) in GOALS.items())
            + " | `specificity_ratio_vs_training_replay` |", "|---|---|" + "---|" * (len(GOALS) + 1)]
     for rig, r in rows:
