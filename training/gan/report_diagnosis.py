@@ -192,4 +192,7 @@ def goals_section(detail: dict, name: str, title: str) -> list[str]:
                    + f" | {_f(g.get('specificity_ratio_vs_training_replay'), 3)} |")
         out.append(f"| | training: `{r.get('train_command')}`, {r.get('train_iterations')} iterations, "
                    f"{_f(r.get('train_cpu_wall_s'), 0)} s; evaluation {_f(r.get('eval_wall_s'), 0)} s ||||||")
+    out.append("")
+    for _rig, r in rows:
+        out += [f"![{img.split('/')[-1]}]({img.removeprefix('docs/')})" for img in r.get("images", [])]
     return out + [""]
