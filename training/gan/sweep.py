@@ -37,10 +37,7 @@ VARIANTS = {
     "nearest8": {"rec_samples": 8},
     # issue 14, v3: between the paper's loss (rec_samples 1) and the v2 runs (rec_samples 8, 1000 iterations)
     "nearest2": {"rec_samples": 2},
-    "nearest3": {"rec_samples": 3},
     "nearest8_rec20": {"rec_samples": 8, "alpha_rec": 20.0},  # nearest8 with the L1 weight doubled
-    "nearest4_rec20": {"rec_samples": 4, "alpha_rec": 20.0},  # nearest4 with the L1 weight doubled
-    "ms03": {"alpha_div": 0.3},
 }
 
 
