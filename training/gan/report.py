@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import report_diagnosis as rd
+
 PATH_NAMES = {"onnx_runtime": "ONNX export via the runtime", "torch_checkpoint": "torch checkpoint, same numpy path"}
 
 _METHOD = """\
@@ -47,7 +49,13 @@ _API = """\
   CLI `python -m training.gan.train --transitions X.npz --out DIR [--iters --batch --lr --seed --resume
   --max-minutes --alpha-rec --alpha-div --rec-samples --init CKPT]`, unchanged under `torchrun --nproc_per_node K`.
 * `python -m training.gan.sweep --rig R --base CKPT --iters N [--variants control,rec1,rec0,ms1,nearest4,nearest8]`:
-  the one-change runs (`docs/results/gan_sweep.json`).
+  the one-change runs (`docs/results/gan_sweep.json`); `--ladder 150,300` scores each variant after each
+  iteration count (one run, resumed; `final_<n>.pt` kept), `--reference NAME=CKPT` scores a checkpoint as it is,
+  `--anchor-apex` composes as the runtime does, `--json` (the v3 runs: `docs/results/gan_sweep_v3_<rig>.json`).
+  A second call with the same settings adds to the JSON and skips what it has.
+* `python -m training.gan.evaluate --runs DIR --json J --md M --img-dir I` evaluates `DIR/<rig>/final.pt`
+  into other files (the diagnosis `docs/results/gan_diagnosis.json`, a candidate `docs/results/gan_candidate.json`);
+  `--render-only` re-renders `docs/gan.md`, `--regoal` recomputes the goal numbers of `--json` from its detail file.
 * `training.gan.train.load_generator(checkpoint) -> nn.Module` with the ONNX contract
   `forward(z f32 (B,128), start i64 (B,), end i64 (B,)) -> (srvf f32 (B,29,68,3) unit, amplitude f32 (B,))`
   (`exp_p` inside, `p` a buffer); exports with `torch.onnx.export(..., dynamo=False, opset_version=17)`.
@@ -86,6 +94,15 @@ exist as the synthesiser's ground truth). The split is by subject (the last 3 of
   that both start on a generated end.
 * **Diversity**: mean pairwise distance of the 64 samples of a pair; *real*: of all real transitions of the
   pair (all subjects).
+* **Baselines** (`training.gan.baselines`, data only): the *training replay* scores each training transition
+  of a pair as a generated sample is scored (nearest held-out): `specificity_training_replay_mm`, its ratio to
+  the real spread `specificity_training_replay_ratio` (what a perfect generator gets on `specificity_ratio`), and
+  `specificity_ratio_vs_training_replay` = generated / replay; `specificity_frame0_floor_mm`: the prototype start
+  to the nearest held-out start, mean over pairs.
+* **Drift** (`training.gan.drift`): every transition of the 10-transition sequences also alone from its
+  ground-truth start (same noise): `composed_ratio_10_vs_alone`, `composed_to_alone_10_last_to_second`,
+  `composed_to_alone_slope_10`, and on the composed errors alone `composed_ratio_10_last3_to_first3`,
+  `composed_slope_10` (least-squares slope per transition / mean).
 """
 
 
@@ -93,8 +110,7 @@ def _f(x, nd=2) -> str:
     return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
-GOALS = {"diversity_ratio": (">=", 0.7), "specificity_ratio": ("<=", 1.2), "classification_mean": (">=", 0.95),
-         "composed_ratio_3": ("<=", 1.1), "composed_ratio_10": ("<=", 1.1)}
+GOALS = rd.GOALS
 
 _DRIFT = """\
 **Drift (issue 14, goal 2).** The generator is conditioned on the label pair only: its motion `A -> B` is the
@@ -191,7 +207,10 @@ diversity gained, and was used for the full runs. Every change that raised diver
 specificity in these short runs."""
 
 
-def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None) -> str:
+def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None,
+           diagnosis: dict | None = None, sweeps_v3: dict | None = None, candidate: dict | None = None) -> str:
+    """docs/gan.md; ``diagnosis`` / ``candidate``: detail records of further evaluations (their JSON file's
+    name under ``"_json"``), ``sweeps_v3``: the v3 sweep JSON per file name (:mod:`training.gan.report_diagnosis`)."""
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
     if quick:
         lines += ["> **Quick run** (synthetic stand-in data, a few iterations): a smoke test of the pipeline, "
@@ -219,6 +238,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   "what the composition alone changes.", ""]
         lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
                          if "skipped" not in r})[3:]
+    if candidate:
+        lines += [""] + rd.goals_section(candidate, candidate["_json"], "A candidate from the v3 sweep (not shipped)")
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
               "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
@@ -247,6 +268,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   f"transitions ({'grows' if comp[-1] > 1.1 * comp[0] else 'stays flat'}, last/first "
                   f"{comp[-1] / comp[0]:.2f}).", ""]
     lines += _DRIFT.splitlines() + [""] + _drift_table(results) + [""] + _LEFT.splitlines() + [""]
+    if diagnosis:
+        lines += rd.baselines_section(diagnosis, diagnosis["_json"]) + rd.drift_section(diagnosis, diagnosis["_json"])
     for rig, r in results.items():
         if "skipped" in r or not r.get("specificity_real_curve"):
             continue
@@ -274,7 +297,7 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
         lines.append("")
-    lines += _sweep(sweep) + [_METHOD, _API, _METRICS, "## Reproduce", "",
+    lines += _sweep(sweep) + rd.sweep_section(sweeps_v3 or {}) + [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "
               "--iters N --batch 64 --lr 5e-4 --seed 0", "python -m training.gan.evaluate --quick   # smoke test (< 60 s)", "```", "",

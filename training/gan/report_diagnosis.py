@@ -1,0 +1,198 @@
+"""The diagnosis sections of docs/gan.md: specificity baselines, drift statistics, the v3 sweep, a candidate.
+
+Each section renders from JSON written by the scripts that measured it: the evaluation's detail records
+(``docs/results/gan_diagnosis_detail.json``, ``docs/results/gan_candidate_detail.json``, from
+``python -m training.gan.evaluate --json ...``) and the sweeps (``docs/results/gan_sweep_v3_<rig>.json``,
+``python -m training.gan.sweep``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+GOALS = {"diversity_ratio": (">=", 0.7), "specificity_ratio": ("<=", 1.2), "classification_mean": (">=", 0.95),
+         "composed_ratio_3": ("<=", 1.1), "composed_ratio_10": ("<=", 1.1)}  # issue 14
+
+
+def _f(x, nd=2) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
+
+
+_SHORT = {"diversity_ratio": "div", "specificity_ratio": "spec", "classification_mean": "class",
+          "composed_ratio_3": "c3", "composed_ratio_10": "c10"}
+
+
+def met(g: dict) -> list[str]:
+    """The goals of :data:`GOALS` that the numbers ``g`` meet (short names)."""
+    return [_SHORT[k] for k, (op, v) in GOALS.items() if k in g and (g[k] >= v if op == ">=" else g[k] <= v)]
+
+
+def _rigs(detail: dict) -> list[tuple[str, dict]]:
+    return [(rig, r) for rig, r in detail.items() if isinstance(r, dict) and "paths" in r]
+
+
+def baselines_section(detail: dict, name: str) -> list[str]:
+    """Specificity against what real data and a perfect (training-replaying) generator score."""
+    rows = [(rig, r) for rig, r in _rigs(detail) if r.get("specificity_training_replay_curve")]
+    if not rows:
+        return []
+    out = ["### Is the specificity baseline like-for-like? (issue 14, diagnosis)", "",
+           "`specificity_ratio` divides the generated samples' distance to the nearest of the pair's ~3 held-out "
+           "transitions by the *real spread*: each held-out transition against the nearest of all other real "
+           "transitions of the pair (training and held-out, several times more candidates). The *training replay* "
+           "scores each training transition of the pair exactly as a generated sample is scored (nearest held-out, "
+           "same frames and units, `training.gan.baselines`): what a perfect generator that plays the training "
+           "transitions back gets. The *frame-0 floor* is the distance of the start every generated sample has "
+           "(the start label's prototype on the reference face) to the nearest held-out start of the pair. "
+           f"Numbers: `{name}` (keys `specificity_training_replay_mm`, `specificity_training_replay_ratio`, "
+           "`specificity_ratio_vs_training_replay`, `specificity_frame0_floor_mm`).", "",
+           "| rig | generator | real spread mm | training replay mm | replay / real spread (a perfect generator's "
+           "`specificity_ratio`) | generated mm | `specificity_ratio` | generated / replay | frame 0: real / replay / "
+           "generated / floor mm |", "|---|---|---|---|---|---|---|---|---|"]
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        real, rep, gen = r["specificity_real_curve"], r["specificity_training_replay_curve"], m["curves"]["specificity"]
+        out.append(f"| {rig} | `{r.get('checkpoint')}` | {_f(r['specificity_real_mm'])} | "
+                   f"{_f(r['specificity_training_replay_mm'])} | {_f(g['specificity_training_replay_ratio'])} | "
+                   f"{_f(m['specificity_mean_mm'])} | {_f(g['specificity_ratio'])} | "
+                   f"{_f(g['specificity_ratio_vs_training_replay'])} | {_f(real[0])} / {_f(rep[0])} / {_f(gen[0])} / "
+                   f"{_f(r['specificity_frame0_floor_mm'])} |")
+    out.append("")
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        real, rep, gen = r["specificity_real_curve"], r["specificity_training_replay_curve"], m["curves"]["specificity"]
+        pairs = len(r.get("specificity_real_curve") or []) and 156  # 13 labels: 156 ordered pairs
+        out += [f"* **{rig}**: a generator that plays the training transitions back scores `specificity_ratio` "
+                f"{_f(g['specificity_training_replay_ratio'])}, above the 1.2 goal: its candidates are the ~"
+                f"{r['test_transitions'] / pairs:.1f} held-out transitions of a pair, the real spread's ~"
+                f"{(r['train_transitions'] + r['test_transitions']) / pairs - 1:.1f} other real ones. At frame 0 the real "
+                f"spread is {_f(real[0])} mm; every generated sample starts on the prototype, {_f(r['specificity_frame0_floor_mm'])} mm "
+                f"from the nearest held-out start (the floor), and scores {_f(gen[0])} mm there (the replay "
+                f"{_f(rep[0])} mm: the prototype, a mean, lies nearer the held-out starts than one subject's apex). The gap opens towards the end: at "
+                f"the last frame generated {_f(gen[-1])} mm, replay {_f(rep[-1])} mm, real {_f(real[-1])} mm. Like for like, "
+                f"the generator sits {_f(g['specificity_ratio_vs_training_replay'])}x the replay "
+                "(`specificity_ratio_vs_training_replay`). Evaluated by "
+                f"`{r.get('evaluate_command')}`: {_f(r['eval_wall_s'], 0)} s for both generator paths (shared machine).", ""]
+    return out
+
+
+def drift_section(detail: dict, name: str) -> list[str]:
+    """Composed error per transition over 10 transitions, alone vs composed, and the trend statistics."""
+    rows = [(rig, r) for rig, r in _rigs(detail)
+            if "composed_long_alone_error_by_transition_mm" in r["paths"]["onnx_runtime"]]
+    if not rows:
+        return []
+    out = ["### Drift over 10 transitions: label pairs or accumulation? (issue 14, goal 2)", "",
+           "Each transition of the 10-transition sequences is also played *alone* from its ground-truth start "
+           "(same subject, pair and noise, apex anchor on; `training.gan.drift`). Its error is the label pair's "
+           "own difficulty; composed / alone divides it out (1 at the first transition, where both start on the "
+           "ground truth). `composed_ratio_10_vs_alone` is the last transition's composed / alone over the "
+           "first's; `composed_slope_10` the least-squares slope of the composed error against the transition "
+           "index as a fraction of its mean, `composed_to_alone_slope_10` the same for composed / alone over "
+           "transitions 2-10, `composed_to_alone_10_last_to_second` composed / alone of the last transition over the "
+           "second's (both start on a generated end, the label pairs divided out: what accumulates beyond one "
+           f"transition's miss). Numbers: `{name}`.", "",
+           "| rig | composed mm by transition | alone mm by transition | composed / alone | `composed_ratio_10` | "
+           "alone last/first | last3/first3 | `composed_slope_10` | `composed_ratio_10_vs_alone` | "
+           "`composed_to_alone_slope_10` | `composed_to_alone_10_last_to_second` |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        c, a = m["composed_long_error_by_transition_mm"], m["composed_long_alone_error_by_transition_mm"]
+        out.append(f"| {rig} | {', '.join(_f(x) for x in c)} | {', '.join(_f(x) for x in a)} | "
+                   f"{', '.join(_f(x / y) for x, y in zip(c, a))} | {_f(g['composed_ratio_10'])} | "
+                   f"{_f(a[-1] / a[0])} | {_f(g['composed_ratio_10_last3_to_first3'])} | "
+                   f"{_f(g['composed_slope_10'], 3)} | {_f(g['composed_ratio_10_vs_alone'])} | "
+                   f"{_f(g['composed_to_alone_slope_10'], 3)} | {_f(g.get('composed_to_alone_10_last_to_second'))} |")
+    out.append("")
+    for rig, r in rows:
+        g, m = r["goals"], r["paths"]["onnx_runtime"]
+        c, a = m["composed_long_error_by_transition_mm"], m["composed_long_alone_error_by_transition_mm"]
+        out += [f"* **{rig}**: `composed_ratio_10` {_f(g['composed_ratio_10'])} = the label pairs' own last/first "
+                f"{_f(a[-1] / a[0])} (alone) x the last transition's composed / alone {_f(c[-1] / a[-1])} (it starts on a "
+                "generated end, the first on the ground truth). Composed / alone of the last transition over the second's, "
+                f"both on generated ends: {_f(g['composed_to_alone_10_last_to_second'])}; its slope over transitions 2-10 "
+                f"{_f(100 * g['composed_to_alone_slope_10'], 1)} % of the mean per transition. The 7th transition's spike "
+                f"is the label pairs': alone it is {_f(a[6])} mm against a median {_f(float(np.median(a)))} mm.", ""]
+    out += ["With the apex anchor a transition depends on the noise of the previous transition and its own only "
+            "(`tests/test_gan_baselines.py::test_apex_anchor_forgets_all_but_the_previous_transition`): an offset "
+            "cannot accumulate, the error of a later transition is its label pair's plus one generated end's miss. "
+            "The 7th transitions of the five 10-transition sequences are bareteeth -> neutral, lips_up -> mouth_down, "
+            "mouth_open -> mouth_extreme, lips_back -> high_smile and mouth_open -> high_smile (`evaldata.sequences`, "
+            "seed 0).", ""]
+    for _rig, r in rows:
+        out += [f"![{img.split('/')[-1]}]({img.removeprefix('docs/')})" for img in r.get("images", []) if "composed" in img]
+    return out + [""]
+
+
+_SWEEP_KEYS = ("diversity_ratio", "specificity_ratio", "specificity_ratio_vs_training_replay", "classification_mean",
+               "composed_ratio_3", "composed_ratio_10", "composed_ratio_10_vs_alone")
+
+
+def sweep_section(sweeps: dict[str, dict]) -> list[str]:
+    """The v3 one-change runs per rig (``python -m training.gan.sweep --anchor-apex --ladder ...``)."""
+    if not sweeps:
+        return []
+    out = ["## Closer to all goals at once: the v3 one-change runs (`python -m training.gan.sweep`)", ""]
+    for path, s in sorted(sweeps.items()):
+        out += [f"**{s['rig']}** (`{path}`, written by `{s.get('command', 'python -m training.gan.sweep')}`): every run fine-tunes `{s['base']}` (the paper's loss, `base`) with one "
+                f"setting changed, scored after each of {s.get('ladder', [s['iters']])} iterations (one run, resumed); "
+                f"torch path, {s['samples']} samples per pair, a 20-tree classifier (accuracies read lower than the "
+                "200-tree evaluation), composed with the runtime's apex anchor; rows without a change are checkpoints "
+                "scored as they are (`base`, and the references given with `--reference`). The training replay "
+                "(a perfect generator) scores `specificity_ratio` "
+                f"{_f(s['runs']['base'].get('specificity_training_replay_ratio'))} on this rig. Sweep wall time "
+                f"{_f(s.get('wall_s'), 0)} s (shared machine).", "",
+                "| run | changed | iterations | " + " | ".join(f"`{k}`" for k in _SWEEP_KEYS) + " | goals met | train wall s |",
+                "|---|---|---|" + "---|" * len(_SWEEP_KEYS) + "---|---|"]
+        for name, r in s["runs"].items():
+            what = r["changed"] or (f"checkpoint `{r['checkpoint']}`" if r.get("checkpoint") else "-")
+            out.append(f"| {name} | {what} | {r.get('iterations', '-')} | "
+                       + " | ".join(_f(r.get(k), 3) for k in _SWEEP_KEYS) + f" | {', '.join(met(r)) or '-'} | "
+                       f"{_f(r['train_wall_s'], 0)} |")
+        out.append("")
+    return out + _SWEEP_READING.splitlines() + [""]
+
+
+_SWEEP_READING = """\
+Reading: every run lies on one trade-off. What raises `diversity_ratio` lowers `classification_mean` and
+raises `specificity_ratio` (and `composed_ratio_10`: the later transitions start on more diverse ends); the
+number of nearest samples m (`rec_samples`) sets where on it a run lands, within 150 iterations (300
+add a little diversity), and doubling the L1 weight at m = 8 (`nearest8_rec20`) moves back along it (less
+diversity, better accuracy and composed ratios) rather than off it. Against the training-replay baseline the
+generators sit 1.04-1.35x (`specificity_ratio_vs_training_replay`); `specificity_ratio` <= 1.2 is below what
+replaying the training transitions scores (1.37 ours, 1.39 ict): a generator that reproduced the training
+distribution exactly would miss it, only samples that sit nearer the held-out transitions than the training
+transitions do (collapsed towards each pair's centre, the opposite of the diversity goal) could meet it.
+On ours `nearest8_rec20@300` is the one run that meets diversity and both composed goals at once (three of
+five at this sample count, the shipped and v2 generators two each). On ict the runs with diversity >= 0.7 (v2,
+`nearest8`) read `composed_ratio_10` 1.09-1.12 here (v2 1.107 in the full evaluation) and all lose accuracy
+against the shipped generator, whose 200-tree accuracy meets 95 %: no ict run beats both."""
+
+
+def goals_section(detail: dict, name: str, title: str) -> list[str]:
+    """The goal numbers of an evaluated generator (e.g. a candidate), runtime path, with met / missed."""
+    rows = _rigs(detail)
+    if not rows:
+        return []
+    out = [f"### {title}", "", f"Numbers: `{name}` (full evaluation, 64 samples per pair, 200-tree classifier, "
+           "the same evaluation as the two tables above: the v2 generators in `docs/results/gan.json`, the shipped "
+           "ones in `docs/results/gan_before.json`). A sweep run's checkpoint is copied to `<runs>/<rig>/final.pt` "
+           "and evaluated with `python -m training.gan.evaluate --rigs <rig> --runs <runs> --json "
+           f"{name} --md <elsewhere> --img-dir docs/img/gan_candidate`; the sweep trains with `--seed 1`, so the "
+           "run is `python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out DIR --batch 64 "
+           "--lr 5e-4 --seed 1 --init <cache>/gan/<rig>/final.pt` plus its change and `--iters`.", "",
+           "| rig | checkpoint | " + " | ".join(f"{k} (goal {op} {v})" for k, (op, v) in GOALS.items())
+           + " | `specificity_ratio_vs_training_replay` |", "|---|---|" + "---|" * (len(GOALS) + 1)]
+    for rig, r in rows:
+        g = r["goals"]
+        cells = [f"{g[k]:.3f} ({'met' if (g[k] >= v if op == '>=' else g[k] <= v) else 'missed'})" if k in g else "n/a"
+                 for k, (op, v) in GOALS.items()]
+        out.append(f"| {rig} | `{r.get('checkpoint')}` | " + " | ".join(cells)
+                   + f" | {_f(g.get('specificity_ratio_vs_training_replay'), 3)} |")
+        out.append(f"| | training: `{r.get('train_command')}`, {r.get('train_iterations')} iterations, "
+                   f"{_f(r.get('train_cpu_wall_s'), 0)} s; evaluation {_f(r.get('eval_wall_s'), 0)} s ||||||")
+    out.append("")
+    for _rig, r in rows:
+        out += [f"![{img.split('/')[-1]}]({img.removeprefix('docs/')})" for img in r.get("images", [])]
+    return out + [""]
