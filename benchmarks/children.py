@@ -101,6 +101,8 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
             fm.decoder.model = b.decoder  # the decoder object holds the session it was opened with
         else:
             fm.decoder.matmul = None  # the linear / rig kinds' shapes product on numpy's BLAS, as before
+            if hasattr(fm.decoder, "fused"):
+                fm.decoder.fused = None  # ... and the linear kind's landmark fit too
     labels = fm.labels[:2]
     for _ in range(2):
         fm.generate(labels, seed=0)

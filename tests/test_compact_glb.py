@@ -175,8 +175,8 @@ def test_incremental_basis_buffers_grow_with_the_rank_not_the_rows():
     basis = IncrementalBasis(dim, max_rank=64, dtype=np.float32)
     for i in range(0, len(a), 50):
         basis.add(a[i:i + 50])
-        # the retained rows (float64, exactly the rank so far) and one pending block of 64 float32 rows
-        assert basis.nbytes <= rank * dim * 8 + 64 * dim * 4
+        # the retained rows (float32 like the input, exactly the rank so far) and one pending block of 64 rows
+        assert basis.nbytes <= rank * dim * 4 + 64 * dim * 4
     v = basis.basis()
     assert v.shape == (rank, dim)
     np.testing.assert_allclose(a - (a @ v.T) @ v, 0.0, atol=1e-3)

@@ -206,9 +206,12 @@ class FaceMotion:
         for i in range(0, len(track), chunk):
             ld = (track[i:i + chunk] - lm).astype(np.float32)
             v, weights = self.decoder.decode_onto(neutral.vertices, ld, self.decode_chunk)
-            yield Sequence(v if fitted is None else fitted.map(v), faces,
+            seq = Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
                            blendshapes=weights, uv=getattr(fitted, "uv", None))
+            del v, weights
+            yield seq
+            del seq  # a chunk the consumer has dropped is freed before the next one is decoded
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
         """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,

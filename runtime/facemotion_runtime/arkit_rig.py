@@ -40,6 +40,7 @@ SPARSE_MM = 0.002
 MAX_STORAGE_ERROR_MM = 0.01
 PAIRED = ("browInnerUp", "cheekPuff")  # one ARKit shape, two sides in ICT-FaceKit
 RIG_FORMAT = "arkit-rig-sparse-int16-v1"
+_GRAM_COLUMNS = 4096  # columns of the shapes per float64 block of dense_gram (1.7 MB)
 
 
 def arkit_source(name: str) -> tuple[str, ...]:
@@ -101,6 +102,7 @@ class ArkitRig:
         if self.deltas.ndim != 3 or self.deltas.shape[0] != len(ARKIT_NAMES) or self.deltas.shape[2] != 3:
             raise ModelError(f"an ARKit rig needs deltas (52, N, 3), got {self.deltas.shape}")
         self._flat = np.ascontiguousarray(self.deltas.reshape(len(ARKIT_NAMES), -1))
+        self._gram: np.ndarray | None = None
 
     @classmethod
     def from_named(cls, names: list[str], deltas: np.ndarray, landmarks: np.ndarray, source: str = "") -> ArkitRig:
@@ -125,6 +127,17 @@ class ArkitRig:
     def landmark_design(self) -> np.ndarray:
         """(68*3, 52) float64: each shape's landmark displacement, flattened like ``(68, 3)``."""
         return self.deltas[:, self.landmarks].reshape(len(ARKIT_NAMES), -1).T.astype(np.float64)
+
+    def dense_gram(self) -> np.ndarray:
+        """(52, 52) float64 ``D D^T`` of the flattened shapes (the dense design's normal matrix), summed over
+        blocks of columns: no float64 copy of the shapes (cached)."""
+        if self._gram is None:
+            g = np.zeros((len(ARKIT_NAMES),) * 2)
+            for j in range(0, self._flat.shape[1], _GRAM_COLUMNS):
+                block = self._flat[:, j:j + _GRAM_COLUMNS].astype(np.float64)
+                g += block @ block.T
+            self._gram = g
+        return self._gram
 
     def dense_design(self) -> np.ndarray:
         """(N*3, 52) float64 design matrix of the dense shapes."""

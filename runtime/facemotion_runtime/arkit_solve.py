@@ -113,6 +113,24 @@ class BoundedLeastSquares:
         self.design = a[:, self.free]
         self.gram = self.design.T @ self.design + self.ridge * np.eye(len(self.free))
 
+    @classmethod
+    def from_gram(cls, gram: np.ndarray, ridge: float = 0.0, lo: float = 0.0, hi: float = 1.0,
+                  fixed_zero: np.ndarray | None = None) -> BoundedLeastSquares:
+        """The solver of the normal equations ``gram`` = ``A^T A`` (S, S) alone (no design kept, so only
+        :meth:`solve_normal`; for a tall ``A`` such as the dense shapes, whose float64 copy is large)."""
+        g = np.asarray(gram, dtype=np.float64)
+        if g.ndim != 2 or g.shape[0] != g.shape[1]:
+            raise ValueError(f"gram must be (S, S), got {g.shape}")
+        self = cls.__new__(cls)
+        self.num_unknowns = g.shape[0]
+        self.lo, self.hi, self.ridge = float(lo), float(hi), float(ridge)
+        self.fixed_zero = (np.zeros(g.shape[0], bool) if fixed_zero is None
+                           else np.asarray(fixed_zero, bool).reshape(g.shape[0]))
+        self.free = np.nonzero(~self.fixed_zero)[0]
+        self.design = None
+        self.gram = g[np.ix_(self.free, self.free)] + self.ridge * np.eye(len(self.free))
+        return self
+
     def solve_normal(self, c: np.ndarray) -> np.ndarray:
         """Weights (T, S) from ``A^T b`` rows (T, S_free) of the free unknowns."""
         w = np.zeros((len(c), self.num_unknowns), np.float32)
@@ -122,6 +140,8 @@ class BoundedLeastSquares:
 
     def solve(self, observations: np.ndarray) -> np.ndarray:
         """Weights (T, S) float32 for observations (T, M) (or (M,) -> (1, S))."""
+        if self.design is None:
+            raise ValueError("this solver was built from its normal equations only; use solve_normal")
         b = np.atleast_2d(np.asarray(observations, dtype=np.float64))
         if b.shape[1] != self.design.shape[0]:
             raise ValueError(f"observations must have {self.design.shape[0]} columns, got {b.shape}")

@@ -51,11 +51,15 @@ _TARGETS = 8  # basis rows per step when the file's targets are formed
 
 
 class IncrementalBasis:
-    """Top right singular vectors of a matrix fed row block by row block (float64, rank <= ``max_rank``).
+    """Top right singular vectors of a matrix fed row block by row block (rank <= ``max_rank``).
 
-    Memory (:attr:`nbytes`): the retained rows (at most ``max_rank`` x ``dim`` float64, updated in place
-    column block by column block), one pending block in ``dtype`` (the input's; the writer's rows are
-    float32) and temporaries of about :data:`_STEP_BYTES` each (a block of columns) -- never a copy of either. A fold takes
+    The rows are kept in ``dtype`` (the input's: float64 by default; the writer's rows are float32, and
+    so is its basis: a float32 rounding of each retained row per fold, far below the writer's tolerance,
+    which it measures on what it stores anyway); the Gram and eigen-decomposition of each fold are float64.
+    Memory (:attr:`nbytes`): the retained rows (``rank`` x ``dim``, updated in place column block by column
+    block in one buffer of ``max_rank`` rows, allocated once and never copied when the rank grows: the rows
+    not yet written are address space the OS has not mapped), one pending block and temporaries of about
+    :data:`_STEP_BYTES` each (a block of columns) -- never a copy of either. A fold takes
     ``max(_MIN_FOLD, rank)`` rows (at most ``block``): a low-rank sequence keeps a small pending block,
     a high-rank one folds as many rows as it retains (the truncation to ``max_rank`` loses little).
     """
@@ -63,11 +67,12 @@ class IncrementalBasis:
     def __init__(self, dim: int, max_rank: int = DEFAULT_MAX_RANK, block: int = _BLOCK,
                  dtype=np.float64) -> None:
         self.dim, self.max_rank, self.block = dim, int(max_rank), int(block)
-        self._store = np.zeros((0, dim))  # capacity rows; the first ``_rank`` are B = S V^T
+        self._store = np.zeros((0, dim), dtype)  # max_rank rows once folding starts; the first ``_rank`` are B = S V^T
         self._rank = 0
         self.s2 = np.zeros(0)
         self._dtype = dtype
-        self._pending = np.empty((min(self.block, _MIN_FOLD), dim), dtype)
+        self._buffer: np.ndarray | None = None  # ``block`` rows, allocated once: the pending rows are its first
+        self._fold_rows = min(self.block, _MIN_FOLD)  # ... ``_fold_rows`` (touched as the rank grows)
         self._pending_rows = 0
         self.dropped = 0.0  # sum of the squared singular values truncated away
 
@@ -78,21 +83,22 @@ class IncrementalBasis:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the basis's own buffers (the retained rows' storage and the pending block)."""
-        return self._store.nbytes + self._pending.nbytes
+        """Bytes of the basis's own buffers in use (the retained rows and the pending block)."""
+        return (self._rank + (0 if self._buffer is None else self._fold_rows)) * self.dim * self._store.itemsize
 
     def add(self, rows: np.ndarray) -> None:
         rows = np.asarray(rows).reshape(-1, self.dim)
         while len(rows):
-            n = min(len(rows), len(self._pending) - self._pending_rows)
-            self._pending[self._pending_rows:self._pending_rows + n] = rows[:n]
+            if self._buffer is None:
+                self._buffer = np.empty((self.block, self.dim), self._dtype)
+            n = min(len(rows), self._fold_rows - self._pending_rows)
+            self._buffer[self._pending_rows:self._pending_rows + n] = rows[:n]
             self._pending_rows += n
             rows = rows[n:]
-            if self._pending_rows == len(self._pending):
+            if self._pending_rows == self._fold_rows:
                 self._fold()
-                fold = min(self.block, max(_MIN_FOLD, self._rank))
-                if fold > len(self._pending):  # the rank grew: fold more rows at once
-                    self._pending = np.empty((fold, self.dim), self._dtype)
+                # the rank grew: fold more rows at once
+                self._fold_rows = max(self._fold_rows, min(self.block, max(_MIN_FOLD, self._rank)))
 
     def _columns(self, rows: int):
         """Column blocks whose temporaries of ``rows`` float64 rows hold about :data:`_STEP_BYTES` each."""
@@ -102,15 +108,22 @@ class IncrementalBasis:
     def _fold(self) -> None:
         if not self._pending_rows:
             return
-        c, b = self._pending[:self._pending_rows], self.rows
+        c, b = self._buffer[:self._pending_rows], self.rows
         r, m = len(b), len(c)
-        bc, cc = np.zeros((r, m)), np.zeros((m, m))
+        # float64 rows are orthogonal with norms sqrt(s2) to rounding; rows rounded to float32 only roughly
+        # (~1e-8 of s2 off the diagonal), and that mismatch would turn into spurious components of ~1e-4 of
+        # the largest singular value: with float32 rows the Gram of the rows as stored is used
+        exact = self._store.dtype != np.float64
+        bc, cc, bb = np.zeros((r, m)), np.zeros((m, m)), np.zeros((r, r))
         for cols in self._columns(max(r, m)):  # the Gram of [B; C], a column block at a time
             cj = c[:, cols].astype(np.float64)
-            bc += b[:, cols] @ cj.T
+            bj = b[:, cols].astype(np.float64, copy=False)
+            bc += bj @ cj.T
             cc += cj @ cj.T
+            if exact:
+                bb += bj @ bj.T
         g = np.empty((r + m,) * 2)
-        g[:r, :r] = np.diag(self.s2)
+        g[:r, :r] = bb if exact else np.diag(self.s2)
         g[:r, r:], g[r:, :r] = bc, bc.T
         g[r:, r:] = cc
         lam, q = np.linalg.eigh(g)
@@ -119,28 +132,35 @@ class IncrementalBasis:
         keep = min(keep, self.max_rank)
         self.dropped += float(np.clip(lam[keep:], 0, None).sum())
         qb, qc = np.ascontiguousarray(q[:r, :keep].T), np.ascontiguousarray(q[r:, :keep].T)
-        # each column block of the new rows depends on the same columns only: update in place, with new
-        # storage of exactly ``keep`` rows only when the rank grows past the old
-        dst = self._store if keep <= len(self._store) else np.empty((keep, self.dim))
+        # each column block of the new rows depends on the same columns only: update in place
+        if len(self._store) < keep:  # the first fold: room for max_rank rows, touched as the rank grows
+            self._store = np.empty((self.max_rank, self.dim), self._store.dtype)
+        dst = self._store
         for cols in self._columns(max(r, m, keep)):
-            dst[:keep, cols] = qb @ b[:, cols] + qc @ c[:, cols].astype(np.float64)
-        self._store, self._rank = dst, keep
+            dst[:keep, cols] = qb @ b[:, cols].astype(np.float64, copy=False) + qc @ c[:, cols].astype(np.float64)
+        self._rank = keep
         self._pending_rows = 0
         self.s2 = np.clip(lam[:keep], 0, None)
 
-    def basis(self, dtype=np.float64) -> np.ndarray:
-        """Orthonormal rows ``V`` (r, dim), by decreasing singular value, as ``dtype``."""
+    def basis(self, dtype=np.float64, final: bool = False) -> np.ndarray:
+        """Orthonormal rows ``V`` (r, dim), by decreasing singular value, as ``dtype``; ``final``: the basis
+        is not fed again, so the rows are normalised in place (no copy where ``dtype`` is the rows')."""
         self._fold()
         if not self._rank:
             return np.zeros((0, self.dim), dtype)
         # the rows are orthogonal by construction (to rounding): normalising them is enough, and the
         # writer measures the error of what it stores anyway
         rows = self.rows
-        return (rows / np.linalg.norm(rows, axis=1, keepdims=True).clip(1e-300)).astype(dtype, copy=False)
+        norms = np.linalg.norm(rows, axis=1, keepdims=True).clip(1e-300)
+        if final:
+            rows /= norms.astype(rows.dtype)
+            self.release()
+            return rows.astype(dtype, copy=False)
+        return (rows / norms).astype(dtype, copy=False)
 
     def release(self) -> None:
         """Free the buffers (the basis is final)."""
-        self._store, self._rank, self._pending = np.zeros((0, self.dim)), 0, np.empty((0, self.dim))
+        self._store, self._rank, self._buffer = np.zeros((0, self.dim), self._dtype), 0, None
 
 
 def _block_error(c: np.ndarray, w: np.ndarray, v: np.ndarray, offset: np.ndarray | None = None) -> float:
@@ -246,13 +266,13 @@ class CompactGlbWriter(ClosingWriter):
         v = self._check(v)
         if self.base is None:
             self.base = v[0].astype(np.float64)
-        d = np.empty((len(v), 3 * len(self.base)), np.float32)
-        for i in range(0, len(v), _SUBTRACT):  # float64 differences of a few frames at a time
-            d[i:i + _SUBTRACT] = np.subtract(v[i:i + _SUBTRACT], self.base, dtype=np.float64).reshape(-1, d.shape[1])
         if self._svd is None:
-            self._svd = IncrementalBasis(d.shape[1], self.max_rank, dtype=np.float32)
-        self._spool.write(d)
-        self._svd.add(d)
+            self._svd = IncrementalBasis(3 * len(self.base), self.max_rank, dtype=np.float32)
+        for i in range(0, len(v), _SUBTRACT):  # float64 differences of a few frames at a time, kept as float32
+            d = np.subtract(v[i:i + _SUBTRACT], self.base, dtype=np.float64).astype(np.float32)
+            d = d.reshape(len(d), -1)
+            self._spool.write(d)
+            self._svd.add(d)
         self.labels.extend(labels)
 
     def abort(self) -> None:
@@ -313,7 +333,8 @@ class CompactGlbWriter(ClosingWriter):
         rep = {"base": base_m, "targets": targets, "weights": weights, "rest": -lo / span, "quantized": None}
         if self.quantize:
             qm = quantize_morph(base_m, targets, weights)
-            rep["quantized"] = qm
+            rep["quantized"], rep["targets"] = qm, None  # the file holds qm's int16 targets only
+            del targets
             base_s, w_s = qm.base_metres(), qm.weights_decoded()
         else:
             base_s, w_s = base_m.astype(np.float32), weights
@@ -332,8 +353,7 @@ class CompactGlbWriter(ClosingWriter):
     def _write(self) -> Path:
         scale = UNIT_TO_METRES[self.units]
         n = len(self.base)
-        v = self._svd.basis(np.float32)  # (r, 3N) orthonormal rows, frame units
-        self._svd.release()
+        v = self._svd.basis(np.float32, final=True)  # (r, 3N) orthonormal rows, frame units
         if len(v) == 0:  # a still sequence: one zero target keeps the animation well-formed
             v = np.zeros((1, 3 * n), np.float32)
         w_all = np.concatenate([c @ v.T for c in self._blocks()], 0)

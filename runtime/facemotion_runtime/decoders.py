@@ -42,6 +42,7 @@ from .arkit_rig import ArkitRig
 from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
 from .landmark_fit import LandmarkFit, load_landmark_fit
+from .linear_fit_model import LinearFitModel
 from .motion import displace
 from .onnx_matmul import MatMulModel
 from .surface_smooth import MeshLaplacian
@@ -109,9 +110,11 @@ class Decoder:
         return self._landmark_solver
 
     def dense_solver(self) -> BoundedLeastSquares:
+        """Bounded least squares from dense displacements to the weights, on its normal equations only (the
+        (N * 3, 52) design is not kept: it would double the shapes' memory in float64)."""
         if self._dense_solver is None:
             rig = self._need_rig()
-            self._dense_solver = BoundedLeastSquares(rig.dense_design(), fixed_zero=~rig.present)
+            self._dense_solver = BoundedLeastSquares.from_gram(rig.dense_gram(), fixed_zero=~rig.present)
         return self._dense_solver
 
     def _need_rig(self) -> ArkitRig:
@@ -200,8 +203,11 @@ class LinearDecoder(Decoder):
             raise ModelError(f"{LINEAR_FILE}: map must be ({3 * len(self.landmarks)}, 52), got {self.map.shape}")
         self._gram_full: np.ndarray | None = None
         self._gram_fit: np.ndarray | None = None
-        #: with a landmark fit: ``W x`` on onnxruntime (the (68, N) spread weights; set by :func:`open_decoder`)
-        self.spread: MatMulModel | None = None
+        self._landmark_deltas: np.ndarray | None = None
+        #: with a landmark fit: ``c D' + W x + base`` on onnxruntime, one run per block of vertices on
+        #: ``threads`` workers (:class:`~.linear_fit_model.LinearFitModel`; set by :func:`open_decoder`;
+        #: None: numpy, the benchmark's old-behaviour check)
+        self.fused: LinearFitModel | None = None
 
     def coefficients(self, landmark_displacement: np.ndarray) -> np.ndarray:
         d = np.asarray(landmark_displacement, np.float32)
@@ -210,22 +216,20 @@ class LinearDecoder(Decoder):
     def decode(self, landmark_displacement: np.ndarray, chunk: int | None = None) -> np.ndarray:
         return self._dense(landmark_displacement, None)
 
-    def _dense(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> np.ndarray:
-        """The decoded displacements (``base`` None) or frames. With a landmark fit, ``c D + W (x - (c D)[lm])``
-        is computed as ``c D' + W x`` (``D'``: the shapes with their own landmark residual spread,
-        :meth:`~.landmark_fit.LandmarkFit.corrected_shapes`), both products on ``threads`` workers."""
-        c = self.coefficients(landmark_displacement)
+    def _dense(self, landmark_displacement: np.ndarray, base: np.ndarray | None,
+               c: np.ndarray | None = None) -> np.ndarray:
+        """The decoded displacements (``base`` None) or frames (``c``: the coefficients, if at hand). With a
+        landmark fit, ``c D + W (x - (c D)[lm])`` is computed as ``c D' + W x`` (``D'``: the shapes with their
+        own landmark residual spread, :meth:`~.landmark_fit.LandmarkFit.corrected_shapes`), with the base
+        added, in one onnxruntime run per block of vertices (:attr:`fused`) on ``threads`` workers."""
+        c = self.coefficients(landmark_displacement) if c is None else c
         if self.landmark_fit is None:
             return self.evaluate(c, base)
-        if self.matmul is None or self.spread is None:  # numpy's BLAS (the benchmark's old-behaviour check)
+        if self.fused is None:  # numpy's BLAS (the benchmark's old-behaviour check)
             d = self.landmark_fit.apply(self._need_rig().evaluate(c), landmark_displacement)
             return d if base is None else displace(base, d)
         offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
-        frames = self.matmul(c, offset).reshape(len(c), -1, 3)
-        x = np.asarray(landmark_displacement, np.float32)
-        spread = self.spread(x.transpose(0, 2, 1).reshape(-1, x.shape[1]))  # (T * 3, N)
-        frames += spread.reshape(len(c), 3, -1).transpose(0, 2, 1)
-        return frames
+        return self.fused(c, landmark_displacement, offset).reshape(len(c), -1, 3)
 
     def decode_frames(self, landmark_displacement: np.ndarray,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -238,32 +242,43 @@ class LinearDecoder(Decoder):
         return self._beside(landmark_displacement, base)  # the base is added by the product's workers
 
     def _beside(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        if self.matmul is None:
+        """The frames and the weights: the weights' solve is submitted first to the product's pool, whose
+        worker then joins the vertex blocks; the caller's thread runs blocks from the start."""
+        product = self.fused or self.matmul
+        if product is None:
             return self._dense(landmark_displacement, base), self.blendshapes(landmark_displacement, None)
-        weights = self.matmul.model.submit(lambda: self.blendshapes(landmark_displacement, None))
-        return self._dense(landmark_displacement, base), weights.result()
+        c = self.coefficients(landmark_displacement)
+        weights = product.model.submit(lambda: self._weights_of(landmark_displacement, None, c))
+        return self._dense(landmark_displacement, base, c), weights.result()
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
+        return self._weights_of(landmark_displacement, dense, None)
+
+    def _weights_of(self, landmark_displacement: np.ndarray, dense: np.ndarray | None,
+                    c: np.ndarray | None) -> np.ndarray:
         if self.settings.get("blendshapes", "dense") == "landmarks":
             return self.weights_from_landmarks(landmark_displacement)
         if self.laplacian is not None and (self.settings.get("smooth") or {}).get("iterations"):
             return self.weights_from_dense(dense)
         # the dense output is c @ D + W r (r: the landmark residual), so A^T b = c (D D_free^T) + r (W^T D_free^T):
         # no pass over the vertices
-        c = self.coefficients(landmark_displacement).astype(np.float64)
+        c = (self.coefficients(landmark_displacement) if c is None else c).astype(np.float64)
         rhs = c @ self.dense_gram()
         if self.landmark_fit is not None:
-            deltas = self.rig.deltas
-            raw = (c @ deltas[:, self.landmarks].reshape(len(deltas), -1).astype(np.float64))
-            r = np.asarray(landmark_displacement, np.float64).reshape(len(c), -1) - raw
+            r = np.asarray(landmark_displacement, np.float64).reshape(len(c), -1) - c @ self.landmark_deltas()
             rhs = rhs + r @ self.landmark_gram()
         return self.dense_solver().solve_normal(rhs)
+
+    def landmark_deltas(self) -> np.ndarray:
+        """(52, K * 3) float64: the shapes at the landmark vertices (cached)."""
+        if self._landmark_deltas is None:
+            self._landmark_deltas = self.rig.landmark_design().T.copy()
+        return self._landmark_deltas
 
     def dense_gram(self) -> np.ndarray:
         """(52, free) ``D D_free^T``: the coefficients' part of ``A^T b`` (cached)."""
         if self._gram_full is None:
-            flat = self.rig.flat.astype(np.float64)
-            self._gram_full = flat @ flat[self.dense_solver().free].T
+            self._gram_full = self._need_rig().dense_gram()[:, self.dense_solver().free]
         return self._gram_full
 
     def landmark_gram(self) -> np.ndarray:
@@ -351,8 +366,7 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK, ref
     providers = bundle.decoder.providers
     if fit is None:
         decoder.matmul = MatMulModel(rig.flat, workers=bundle.threads, providers=providers)
-    else:  # the linear kind with its landmark fit: c D' + W x (LinearDecoder._dense)
-        decoder.matmul = MatMulModel(fit.corrected_shapes(rig.flat), workers=bundle.threads, providers=providers)
-        decoder.spread = MatMulModel(fit.weights.T, workers=bundle.threads, providers=providers,
-                                     name="landmark_spread.onnx")
+    else:  # the linear kind with its landmark fit: c D' + W x + base (LinearDecoder._dense)
+        decoder.fused = LinearFitModel(fit.corrected_shapes(rig.flat), fit.weights, workers=bundle.threads,
+                                       providers=providers)
     return decoder

@@ -115,7 +115,7 @@ def quantize_morph(base: np.ndarray, targets: np.ndarray, weights: np.ndarray) -
     return QuantizedMorph(centre, scale, quantize_unit((base - centre) / scale), tq, wq, factor)
 
 
-def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndarray, targets: np.ndarray,
+def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndarray, targets: np.ndarray | None,
                     weights: np.ndarray, fps: float, target_names: list[str], normals: np.ndarray | None = None,
                     quantize: bool = False, name: str = "face", asset_extras: dict | None = None,
                     scene_extras: dict | None = None, mesh_extras: dict | None = None,
@@ -124,12 +124,15 @@ def write_morph_glb(path: str | os.PathLike, *, base: np.ndarray, faces: np.ndar
     """Write base (N, 3) + targets (K, N, 3) in metres and per-frame weights (T, K) as a ``.glb``.
 
     ``quantize=True`` writes :func:`quantize_morph` of the inputs, or ``quantized`` when given (the
-    caller's own quantization of exactly these inputs, e.g. one whose error it has measured).
+    caller's own quantization of exactly these inputs, e.g. one whose error it has measured; then
+    ``targets`` may be None: only the quantized targets are written, so a caller need not keep both).
     ``default_weights`` (K,) are the mesh's rest weights (``mesh.weights``; default 0); ``uv`` (N, 2)
     per-vertex texture coordinates (OBJ convention), written as ``TEXCOORD_0``.
     """
     base = np.asarray(base, dtype=np.float64)
-    targets = np.asarray(targets, dtype=np.float32)
+    if targets is None and (quantized is None or not quantize):
+        raise InputError("targets are needed unless a quantized morph is given to write")
+    targets = quantized.targets if targets is None else np.asarray(targets, dtype=np.float32)
     weights = np.asarray(weights, dtype=np.float32)
     faces = np.asarray(faces, dtype=np.int64)
     n = len(base)

@@ -9,65 +9,28 @@ pre-packed) and runs it on ``workers`` concurrent single-threaded runs, one per 
 (:meth:`~facemotion_runtime.session.OnnxModel.run_tasks`, as the S2D decoder's frame chunks); the
 blocks do not depend on the thread count, so neither does the output.
 
-:func:`matmul_model_bytes` writes the protobuf wire format of ``ModelProto`` by hand (field numbers of
-``onnx/onnx.proto``, IR version 8, opset 17); the test suite checks the bytes with the onnx package.
+:func:`matmul_model_bytes` writes the model's protobuf bytes by hand (:mod:`.onnx_proto`); the test suite
+checks them with the onnx package. :class:`BytesModel` is the session of such in-memory bytes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .onnx_proto import model_bytes, node, value_info
 from .session import OnnxModel
 
-_LEN, _VARINT = 2, 0
-_FLOAT = 1  # TensorProto.FLOAT
-IR_VERSION, OPSET = 8, 17
 BLOCK_BYTES = 1 << 20  # about this much of the matrix per run (52 x 5,041 float32 columns)
-
-
-def _key(field: int, wire: int) -> bytes:
-    return _uvarint(field << 3 | wire)
-
-
-def _uvarint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte, n = n & 0x7F, n >> 7
-        out.append(byte | (0x80 if n else 0))
-        if not n:
-            return bytes(out)
-
-
-def _bytes(field: int, payload: bytes) -> bytes:
-    return _key(field, _LEN) + _uvarint(len(payload)) + payload
-
-
-def _str(field: int, text: str) -> bytes:
-    return _bytes(field, text.encode())
-
-
-def _int(field: int, value: int) -> bytes:
-    return _key(field, _VARINT) + _uvarint(value)
-
-
-def _value_info(name: str, dims: list[int | str]) -> bytes:
-    """ValueInfoProto: name, TypeProto.tensor_type {elem_type FLOAT, shape {dim value | param}}."""
-    shape = b"".join(_bytes(1, _int(1, d) if isinstance(d, int) else _str(2, d)) for d in dims)
-    tensor = _int(1, _FLOAT) + _bytes(2, shape)
-    return _str(1, name) + _bytes(2, _bytes(1, tensor))
 
 
 def matmul_model_bytes(rows: int) -> bytes:
     """An ONNX model ``y = MatMul(x, W)``: inputs ``x`` (batch, rows) and ``W`` (rows, cols) float32."""
-    node = _str(1, "x") + _str(1, "W") + _str(2, "y") + _str(3, "rig_matmul") + _str(4, "MatMul")
-    graph = (_bytes(1, node) + _str(2, "rig_evaluation")
-             + _bytes(11, _value_info("x", ["batch", rows])) + _bytes(11, _value_info("W", [rows, "cols"]))
-             + _bytes(12, _value_info("y", ["batch", "cols"])))
-    opset = _str(1, "") + _int(2, OPSET)
-    return _int(1, IR_VERSION) + _str(2, "facemotion-runtime") + _bytes(7, graph) + _bytes(8, opset)
+    return model_bytes("rig_evaluation", [node("MatMul", ["x", "W"], ["y"], "rig_matmul")],
+                       [value_info("x", ["batch", rows]), value_info("W", [rows, "cols"])],
+                       [value_info("y", ["batch", "cols"])])
 
 
-class _BytesModel(OnnxModel):
+class BytesModel(OnnxModel):
     """An :class:`OnnxModel` of bytes built in memory (nothing read from disk, no manifest entry)."""
 
     def __init__(self, data: bytes, name: str, workers: int, providers=None):
@@ -94,7 +57,7 @@ class MatMulModel:
         self.columns = [slice(j, min(j + step, cols)) for j in range(0, cols, step)]
         self.blocks = [np.ascontiguousarray(matrix[:, c]) for c in self.columns]
         self.shape = (rows, cols)
-        self.model = _BytesModel(matmul_model_bytes(rows), name, workers, providers)
+        self.model = BytesModel(matmul_model_bytes(rows), name, workers, providers)
 
     @property
     def workers(self) -> int:

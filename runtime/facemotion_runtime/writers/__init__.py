@@ -227,4 +227,5 @@ def write_chunks(chunks: Iterable, targets: Iterable[Target], *, info: SequenceI
             for w in writers:
                 w.add(chunk)
             bar.update(chunk.num_frames)
+            del chunk  # not held while the next chunk is made (streaming memory: one chunk)
     return [w.path for w in writers]
