@@ -219,7 +219,21 @@ def _analysis(r: dict) -> list[str]:
                  "256-frame read-back blocks and full-rank float64 copies of the targets while quantizing). The "
                  "writer now folds float32 blocks of max(64, rank) frames, updates the basis in place a block of "
                  "columns at a time, reads 64 frames at a time and quantizes a few targets at a time "
-                 "(`tests/test_compact_glb.py` bounds its traced peak); the same files and errors as before.")
+                 "(`tests/test_compact_glb.py` bounds its traced peak); the same files and errors as before. "
+                 "Then (251 MB for 3,017 frames, RSS sampling and tracemalloc again): the dense weights solver "
+                 "kept the (3N, 52) float64 design (14 MB) where it needs its 52 x 52 normal equations; the linear "
+                 "kind's shapes and spread products each made a full copy of the frames per chunk; the basis rows "
+                 "were float64 and copied whenever the rank grew (twice their size at once), the pending rows "
+                 "reallocated as it grew, each chunk's displacements formed whole before being spooled, the final "
+                 "basis copied to normalise it, the float32 targets held beside their int16 quantization; and "
+                 "the previous chunk stayed referenced while the next was decoded (those large frees also raise "
+                 "glibc's mmap threshold, so later buffers came from a heap that is not given back). Now: the "
+                 "solver is built from `ArkitRig.dense_gram`, the linear kind decodes in one run per vertex block, "
+                 "the basis keeps float32 rows (folded with the Gram of the rows as stored) in one buffer of "
+                 "`max_rank` rows that is never copied (rows not yet written are not resident) and its pending rows "
+                 "in one buffer, 16-frame displacements go straight to the spool and the basis, the basis is "
+                 "normalised in place, a quantized file keeps only its int16 targets, and no chunk is held past its "
+                 "use (`tests/test_runtime_load_and_chunks.py`, `tests/test_compact_glb.py`).")
     cs = r.get("chunk_sweep", {})
     if cs:
         best = {k: min(v, key=lambda x: x["median_ms"]) for k, v in cs.items()}

@@ -9,12 +9,20 @@ def _f(x, nd: int = 1) -> str:
 
 
 def _blocks(r: dict) -> int:
-    """Column blocks of the bundled face's shapes product (:class:`facemotion_runtime.onnx_matmul.MatMulModel`)."""
+    """Column blocks of the bundled face's shapes product for the ``rig`` kind
+    (:class:`facemotion_runtime.onnx_matmul.MatMulModel`)."""
     from facemotion_runtime.onnx_matmul import BLOCK_BYTES
 
     cols = 3 * r["faces"][0]["vertices"]
     step = max(64, BLOCK_BYTES // (4 * 52))
     return -(-cols // step)
+
+
+def _vertex_blocks(r: dict) -> int:
+    """Vertex blocks of the bundled face's ``linear`` decode (:class:`facemotion_runtime.linear_fit_model.LinearFitModel`)."""
+    from facemotion_runtime.linear_fit_model import VERTEX_BLOCK
+
+    return -(-r["faces"][0]["vertices"] // VERTEX_BLOCK)
 
 
 def threads_section(r: dict) -> list[str]:
@@ -42,12 +50,18 @@ def threads_section(r: dict) -> list[str]:
           "**What the defaults do, and why.** `FaceMotion.load(threads=N)` (default: the CPUs this process may "
           "use) is how many CPU threads a call computes on. With the `s2d` kind, frames are decoded in chunks of "
           f"{r.get('api_decode_chunk', 4)} (or the run size the decoder's export recorded), up to N chunks at the "
-          "same time, each on a single-threaded onnxruntime session (the runs release the GIL). With the `linear` "
-          "and `rig` kinds (the bundled default is "
-          f"`{r.get('default_decoder_kind', 'n/a')}`) the costly step is the product of the frames' 52 "
-          "weights with the face's shapes: it runs as a one-node onnxruntime `MatMul` "
-          "(`facemotion_runtime.onnx_matmul`), one run per fixed block of the shapes' columns, N at a time, and "
-          "the blendshape solve runs on one of the N threads beside it. numpy's matmul did this before: its BLAS "
+          "same time, each on a single-threaded onnxruntime session (the runs release the GIL). The bundled default "
+          f"is `{r.get('default_decoder_kind', 'n/a')}`. With the `linear` kind and its landmark fit a call's frames "
+          "are `c D' + W x + base` (the 52 coefficients times the shapes with their own landmark residual spread, "
+          "plus the fit's spread of the requested landmark displacements): one five-node onnxruntime graph per "
+          "fixed block of 1,024 vertices (`facemotion_runtime.linear_fit_model`: the product, the spread, its "
+          "transpose to vertex order and the base in one run that writes its vertices' rows once), N blocks at a "
+          "time. The ARKit weights' bounded solve needs only the coefficients: it is submitted first to the pool's "
+          "worker, which then joins the blocks, so all N threads work until the call's frames and weights are done "
+          "(before, the solve ran beside a column-block product, then the spread, its transpose and the base add "
+          "ran after it, mostly on one thread). The `rig` kind's product is a one-node `MatMul` "
+          "(`facemotion_runtime.onnx_matmul`), one run per fixed block of the shapes' columns, N at a time, "
+          "its solve before it. numpy's matmul did these products before: its BLAS "
           "pool used every core whatever N said (CPU ~2x the wall time at `threads=1`) and, for this shape, "
           "ran several times slower. The generator's one short run per call uses the caller's thread. "
           "No session owns an intra-op pool, so no worker spins after a run and steals the core the next stage "
@@ -55,8 +69,8 @@ def threads_section(r: dict) -> list[str]:
           "spinning, and the wall time with it where the cores are shared). A chunk's or block's result does not "
           "depend on how many run beside it, so the output is bit-identical for every thread count "
           "(`tests/test_runtime_threads.py`). On a 16-core machine the defaults give 16 workers: a 30-frame "
-          f"transition has 8 decoder chunks of 4 (`s2d`) or {_blocks(r)} column blocks (`linear`, `rig`, bundled face), so at "
-          "most 8 cores work on one transition (the rest stay idle, they do not spin), and a long sequence's "
+          f"transition has 8 decoder chunks of 4 (`s2d`), {_vertex_blocks(r)} vertex blocks (`linear`) or {_blocks(r)} "
+          f"column blocks (`rig`) on the bundled face, so at most {max(8, _vertex_blocks(r))} cores work on one transition (the rest stay idle, they do not spin), and a long sequence's "
           "64-frame output chunks (16 decoder runs each) use all 16 with `s2d`. Intra-op threads would not do "
           "better there: the decoder's kernels are tens of microseconds long (see the profile below), so 16 "
           "threads per kernel mostly synchronise, and the serial part of a call (the generator, the SRVF "

@@ -69,6 +69,24 @@ def test_solver_recovers_rig_weights_from_dense(arkit):
     assert np.abs(w - truth).max() < 1e-3
 
 
+def test_dense_solver_from_the_gram_alone_solves_the_same(arkit):
+    """The dense solver keeps its normal equations, not the (N * 3, 52) float64 design (14 MB on the bundled
+    face): ``ArkitRig.dense_gram`` (blocked float64 sums) equals ``D D^T``, and the solver built from it gives
+    the design-built solver's weights."""
+    flat = arkit.flat.astype(np.float64)
+    np.testing.assert_allclose(arkit.dense_gram(), flat @ flat.T, rtol=1e-12, atol=1e-9 * np.abs(flat @ flat.T).max())
+    full = BoundedLeastSquares(arkit.dense_design(), fixed_zero=~arkit.present)
+    lean = BoundedLeastSquares.from_gram(arkit.dense_gram(), fixed_zero=~arkit.present)
+    assert lean.design is None and np.array_equal(lean.free, full.free)
+    np.testing.assert_allclose(lean.gram, full.gram, rtol=1e-12, atol=1e-9 * np.abs(full.gram).max())
+    rng = np.random.default_rng(4)
+    truth = np.clip(rng.uniform(-0.5, 1.0, (20, 52)), 0, 1) * arkit.present
+    rhs = arkit.evaluate(truth).reshape(20, -1).astype(np.float64) @ full.design
+    np.testing.assert_allclose(lean.solve_normal(rhs), full.solve_normal(rhs), atol=1e-6)
+    with pytest.raises(ValueError, match="normal equations only"):
+        lean.solve(np.zeros((1, full.design.shape[0])))
+
+
 def test_box_qp_needs_fallback_still_kkt():
     # a near-singular Gram matrix on which the active-set iteration is capped at one step
     rng = np.random.default_rng(3)

@@ -180,3 +180,49 @@ def test_incremental_basis_buffers_grow_with_the_rank_not_the_rows():
     v = basis.basis()
     assert v.shape == (rank, dim)
     np.testing.assert_allclose(a - (a @ v.T) @ v, 0.0, atol=1e-3)
+
+
+def test_float32_basis_rows_keep_the_rank_and_the_singular_values():
+    """The writer's basis keeps float32 rows (half the memory of float64) and folds with the Gram of the rows
+    as stored: a rank-12 float32 matrix stays rank 12 (with diag(s2) for the rounded rows, the mismatch
+    made up to 64 spurious components of ~5e-5 of the top singular value) and the singular values are the
+    float64 basis's."""
+    rng = np.random.default_rng(2)
+    a = (rng.normal(size=(2000, 12)) @ rng.normal(size=(12, 300))).astype(np.float32)
+    b32 = IncrementalBasis(300, max_rank=64, dtype=np.float32)
+    b64 = IncrementalBasis(300, max_rank=64)
+    for i in range(0, len(a), 50):
+        b32.add(a[i:i + 50])
+        b64.add(a[i:i + 50])
+    v, v64 = b32.basis(), b64.basis()
+    assert v.shape == (12, 300) and b32.rows.dtype == np.float32
+    np.testing.assert_allclose(np.sqrt(b32.s2), np.sqrt(b64.s2), rtol=1e-6)
+    np.testing.assert_allclose(np.abs(v @ v64.T), np.eye(12), atol=1e-5)  # the same directions
+
+
+def test_rows_buffer_is_not_copied_when_the_rank_grows():
+    rng = np.random.default_rng(5)
+    basis = IncrementalBasis(200, max_rank=40, dtype=np.float32)
+    basis.add(rng.normal(size=(64, 5)) @ rng.normal(size=(5, 200)))
+    store = basis._store
+    for rank in (15, 30):  # the rank grows fold by fold
+        basis.add(rng.normal(size=(64, rank)) @ rng.normal(size=(rank, 200)))
+        assert basis._store is store and basis.rows.base is store
+    assert basis.nbytes == (len(basis.rows) + basis._fold_rows) * 200 * 4
+
+
+def test_quantized_write_needs_no_float_targets(tmp_path):
+    from facemotion_runtime.morph_glb import quantize_morph, write_morph_glb
+
+    seq = _low_rank_sequence(frames=10)
+    base = seq.vertices[0].astype(np.float64) * 1e-3
+    targets = (seq.vertices[1:4] - seq.vertices[0]).astype(np.float32) * 1e-3
+    weights = np.random.default_rng(0).uniform(0, 1, (10, 3)).astype(np.float32)
+    qm = quantize_morph(base, targets, weights)
+    args = dict(base=base, faces=seq.faces, weights=weights, fps=30.0, target_names=["a", "b", "c"], quantize=True,
+                quantized=qm)
+    write_morph_glb(tmp_path / "with.glb", targets=targets, **args)
+    write_morph_glb(tmp_path / "without.glb", targets=None, **args)
+    assert (tmp_path / "with.glb").read_bytes() == (tmp_path / "without.glb").read_bytes()
+    with pytest.raises(InputError, match="targets are needed"):
+        write_morph_glb(tmp_path / "x.glb", targets=None, **(args | {"quantized": None}))

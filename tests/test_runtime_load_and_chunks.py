@@ -41,3 +41,35 @@ def test_decode_chunk_changes_runs_not_results(tmp_path_factory):
     for chunk, seq in results.items():
         np.testing.assert_array_equal(seq.vertices, results[1].vertices, err_msg=f"decode_chunk {chunk}")
         assert seq.labels == results[1].labels
+
+
+def test_a_dropped_chunk_is_freed_before_the_next_is_decoded(tmp_path_factory):
+    """Streaming memory is one chunk: neither ``generate_chunks`` nor ``write_chunks`` holds the previous
+    chunk while the next one is decoded (both did: two chunks, 17 MB at 64 frames of the bundled face)."""
+    import weakref
+
+    from facemotion_runtime import FaceMotion
+    from facemotion_runtime.writers import write_chunks
+
+    fm = FaceMotion.load(cached_models(tmp_path_factory), threads=1)
+    previous, alive = [], []
+    decode = fm.decoder.decode_onto
+
+    def traced(*args, **kwargs):
+        alive.append(any(ref() is not None for ref in previous))
+        frames, weights = decode(*args, **kwargs)
+        previous.append(weakref.ref(frames))
+        return frames, weights
+
+    fm.decoder.decode_onto = traced
+    labels = ["neutral", "high_smile", "neutral"]
+    for chunk in fm.generate_chunks(labels, seed=0, chunk=10):
+        assert chunk.num_frames <= 10
+        del chunk
+    assert len(alive) == 6 and not any(alive)
+    previous.clear(), alive.clear()
+    total = 2 * 29 + 1
+    info = fm._info(fm.face, 30.0, total)
+    write_chunks(fm.generate_chunks(labels, seed=0, chunk=10), [(tmp_path_factory.mktemp("w") / "o.npz", None)],
+                 info=info)
+    assert len(alive) == 6 and not any(alive)

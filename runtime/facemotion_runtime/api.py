@@ -130,7 +130,7 @@ class FaceMotion:
         """The neutral face to animate, in mm, checked against the decoder's topology (a fitted face: its
         fitted template, whose frames :meth:`_frames` maps to the user's mesh)."""
         scale = unit_scale(units)
-        if mesh is None:
+        if mesh is None or (mesh is self.face and scale == 1.0):  # the bundled face (checked when loaded)
             return self.face
         if isinstance(mesh, (FittedFace, FittedTemplate)) or is_fitted_path(mesh):  # animate its template
             return fitted_neutral(mesh, self.face.faces)
