@@ -263,7 +263,10 @@ class FaceMotion:
         fps = check_fps(fps)
         neutral = self.neutral(mesh, units)
         total = self._total(labels, frames, len(output_topology(neutral)[0]))  # the output's vertices
-        return collect(self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps), total)
+        # generate_chunks' steps, without checking the labels and the memory a second time
+        track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
+                                                  neutral_landmarks=neutral.vertices[self.landmark_indices])
+        return collect(self._frames(track, neutral, frame_labels, fps, DEFAULT_CHUNK), total)
 
     def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
                     also: Seq[str | os.PathLike] = (), overwrite: bool = False,
