@@ -112,3 +112,23 @@ def test_load_refuses_foreign_or_mismatched_files(tmp_path):
         load_landmark_fit(tmp_path / "junk.npz")
     with pytest.raises(ModelError, match="weights must be"):
         LandmarkFit(np.zeros((10, 5)), lm)
+
+
+def test_corrected_shapes_make_the_linear_decode_one_product(rig, weights):
+    """``c D' + W x`` (``D'`` = corrected_shapes, formed a block of vertices at a time) is the fit applied to
+    ``c D``: ``c D + W (x - (c D)[landmarks])``, on the procedural face (5,094 vertices: 3 blocks)."""
+    from export.landmark_fit import stored
+
+    lm = np.asarray(rig.landmarks)
+    fit = LandmarkFit(stored(weights), lm)
+    rng = np.random.default_rng(7)
+    shapes = rng.normal(size=(6, rig.num_vertices * 3)).astype(np.float32)
+    corrected = fit.corrected_shapes(shapes)
+    s = shapes.reshape(6, -1, 3).astype(np.float64)
+    ref = s - np.einsum("vk,skc->svc", fit.weights.astype(np.float64), s[:, lm])
+    np.testing.assert_allclose(corrected.reshape(6, -1, 3), ref, atol=1e-5)
+    c = rng.normal(size=(4, 6)).astype(np.float32)
+    x = rng.normal(size=(4, len(lm), 3)).astype(np.float32)
+    applied = fit.apply((c @ shapes).reshape(4, -1, 3), x)
+    one = (c @ corrected).reshape(4, -1, 3) + np.einsum("vk,tkc->tvc", fit.weights, x)
+    np.testing.assert_allclose(one, applied, atol=1e-4)

@@ -52,6 +52,7 @@ RIG_FILE = "rig.npz"
 LINEAR_FILE = "linear.npz"
 LINEAR_FORMAT = "landmark-to-arkit-coefficients-v1"
 DECODE_CHUNK = 4
+_GRAM_VERTICES = 2048  # vertices per block of the landmark gram's float64 sums
 
 
 def decoders_spec(manifest: dict) -> dict:
@@ -285,8 +286,11 @@ class LinearDecoder(Decoder):
         """(K * 3, free) ``sum_v W[v, k] D[s, v, xyz]``: the landmark residual's part of ``A^T b`` with a
         landmark fit (cached; one GEMM, an einsum took 0.3 s of the first run)."""
         if self._gram_fit is None:
-            free = self.rig.deltas[self.dense_solver().free]  # (F, N, 3)
-            g = self.landmark_fit.weights.T.astype(np.float64) @ free.transpose(1, 0, 2).reshape(free.shape[1], -1)
+            free, w = self.dense_solver().free, self.landmark_fit.weights
+            g = np.zeros((w.shape[1], 3 * len(free)))
+            for v in range(0, len(w), _GRAM_VERTICES):  # float64 temporaries of a block of vertices (~3 MB)
+                d = self.rig.deltas[free, v:v + _GRAM_VERTICES].transpose(1, 0, 2).reshape(-1, 3 * len(free))
+                g += w[v:v + _GRAM_VERTICES].T.astype(np.float64) @ d.astype(np.float64)
             self._gram_fit = g.reshape(-1, len(free), 3).transpose(0, 2, 1).reshape(-1, len(free))
         return self._gram_fit
 

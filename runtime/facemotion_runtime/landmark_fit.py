@@ -24,6 +24,7 @@ from .errors import ModelError
 
 LANDMARK_FIT_FILE = "landmark_fit.npz"
 LANDMARK_FIT_FORMAT = "landmark-residual-weights-v1"
+_VERTICES = 2048  # vertices per block of corrected_shapes
 
 
 class LandmarkFit:
@@ -56,8 +57,12 @@ class LandmarkFit:
         linear decode ``c D + W (x - (c D)[landmarks])`` is ``c D' + W x``."""
         shapes = np.asarray(flat, np.float32).reshape(len(flat), len(self.weights), 3)
         lm = shapes[:, self.landmarks].transpose(1, 0, 2).reshape(len(self.landmarks), -1)  # (K, S * 3)
-        spread = (self.weights @ lm).reshape(len(self.weights), len(flat), 3).transpose(1, 0, 2)
-        return (shapes - spread).reshape(len(flat), -1)
+        out = np.empty_like(shapes)
+        for v in range(0, len(self.weights), _VERTICES):  # temporaries of a block of vertices, not of all
+            block = slice(v, v + _VERTICES)
+            spread = (self.weights[block] @ lm).reshape(-1, len(flat), 3).transpose(1, 0, 2)
+            np.subtract(shapes[:, block], spread, out=out[:, block])
+        return out.reshape(len(flat), -1)
 
 
 def load_landmark_fit(path, data: bytes | None = None, landmarks: np.ndarray | None = None,
