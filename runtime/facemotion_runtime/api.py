@@ -206,12 +206,10 @@ class FaceMotion:
         for i in range(0, len(track), chunk):
             ld = (track[i:i + chunk] - lm).astype(np.float32)
             v, weights = self.decoder.decode_onto(neutral.vertices, ld, self.decode_chunk)
-            seq = Sequence(v if fitted is None else fitted.map(v), faces,
+            yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
                            blendshapes=weights, uv=getattr(fitted, "uv", None))
-            del v, weights
-            yield seq
-            del seq  # a chunk the consumer has dropped is freed before the next one is decoded
+            del v, weights  # a chunk the consumer dropped is freed before the next is decoded
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
         """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
@@ -262,8 +260,7 @@ class FaceMotion:
         """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
         fps = check_fps(fps)
         neutral = self.neutral(mesh, units)
-        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # the output's vertices
-        # generate_chunks' steps, without checking the labels and the memory a second time
+        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # checked once (not in _plan)
         track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
                                                   neutral_landmarks=neutral.vertices[self.landmark_indices])
         return collect(self._frames(track, neutral, frame_labels, fps, DEFAULT_CHUNK), total)

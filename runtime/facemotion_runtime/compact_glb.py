@@ -11,14 +11,12 @@ Bounded memory, two passes over a spool:
    next to the output and folds them into an incremental SVD (:class:`IncrementalBasis`: the Gram of the
    retained rows and the new ones, an eigen-decomposition of at most ``(max_rank + block)`` squared, the
    rows truncated to ``max_rank`` and updated in place a block of columns at a time): memory is the
-   retained rows (``rank x 3N`` float64), one pending block (``max(64, rank)`` frames, float32) and
-   temporaries of about a megabyte, whatever the sequence length -- no float64 copy of a frame block.
+   retained rows (``rank x 3N`` float32), one pending block (``max(64, rank)`` frames) and temporaries
+   of about a megabyte, whatever the sequence length -- no float64 copy of a frame block.
 2. :meth:`~CompactGlbWriter.close` reads the spool back block by block: it projects it on the basis
-   (``W = D V^T``), forms what the file will store for every candidate rank (quantized, if asked), picks
-   the rank by bisection per block (the feasible rank only grows), checks the chosen rank on every frame
-   again and writes the file (:mod:`facemotion_runtime.morph_glb`). It holds the basis, the targets as
-   stored (float32 and int16) and 64-frame blocks of the spool; float64 work is done a few targets or
-   frames at a time.
+   (``W = D V^T``), picks the rank by bisection per block (the feasible rank only grows), checks what the
+   file will store (quantized, if asked) on every frame and writes it (:mod:`facemotion_runtime.morph_glb`),
+   holding the basis, the targets as stored (int16 when quantized) and as decoded, and 64-frame blocks.
 
 Every weight lies in [0, 1] (Blender clamps negative shape-key values): each target's weight range is
 mapped onto [0, 1], the base absorbs the offset and ``mesh.weights`` restores the neutral at rest.
@@ -53,12 +51,11 @@ _TARGETS = 8  # basis rows per step when the file's targets are formed
 class IncrementalBasis:
     """Top right singular vectors of a matrix fed row block by row block (rank <= ``max_rank``).
 
-    The rows are kept in ``dtype`` (the input's: float64 by default; the writer's rows are float32, and
-    so is its basis: a float32 rounding of each retained row per fold, far below the writer's tolerance,
-    which it measures on what it stores anyway); the Gram and eigen-decomposition of each fold are float64.
-    Memory (:attr:`nbytes`): the retained rows (``rank`` x ``dim``, updated in place column block by column
-    block in one buffer of ``max_rank`` rows, allocated once and never copied when the rank grows: the rows
-    not yet written are address space the OS has not mapped), one pending block and temporaries of about
+    Rows are kept in ``dtype`` (the input's; the writer's are float32: rounding far below its tolerance,
+    which it measures on what it stores); each fold's Gram and eigen-decomposition are float64. Memory
+    (:attr:`nbytes`): the retained rows (``rank`` x ``dim``, updated in place column block by column block
+    in one buffer of ``max_rank`` rows, never copied as the rank grows: rows not yet written are not
+    mapped by the OS), one pending block (in one buffer of ``block`` rows) and temporaries of about
     :data:`_STEP_BYTES` each (a block of columns) -- never a copy of either. A fold takes
     ``max(_MIN_FOLD, rank)`` rows (at most ``block``): a low-rank sequence keeps a small pending block,
     a high-rank one folds as many rows as it retains (the truncation to ``max_rank`` loses little).
@@ -71,8 +68,8 @@ class IncrementalBasis:
         self._rank = 0
         self.s2 = np.zeros(0)
         self._dtype = dtype
-        self._buffer: np.ndarray | None = None  # ``block`` rows, allocated once: the pending rows are its first
-        self._fold_rows = min(self.block, _MIN_FOLD)  # ... ``_fold_rows`` (touched as the rank grows)
+        self._buffer: np.ndarray | None = None  # ``block`` rows; the pending ones are its first ``_fold_rows``
+        self._fold_rows = min(self.block, _MIN_FOLD)
         self._pending_rows = 0
         self.dropped = 0.0  # sum of the squared singular values truncated away
 
@@ -110,9 +107,8 @@ class IncrementalBasis:
             return
         c, b = self._buffer[:self._pending_rows], self.rows
         r, m = len(b), len(c)
-        # float64 rows are orthogonal with norms sqrt(s2) to rounding; rows rounded to float32 only roughly
-        # (~1e-8 of s2 off the diagonal), and that mismatch would turn into spurious components of ~1e-4 of
-        # the largest singular value: with float32 rows the Gram of the rows as stored is used
+        # float32 rows are orthogonal only to ~1e-8 of s2: diag(s2) would add spurious components of ~1e-4
+        # of the top singular value, so their Gram as stored is used
         exact = self._store.dtype != np.float64
         bc, cc, bb = np.zeros((r, m)), np.zeros((m, m)), np.zeros((r, r))
         for cols in self._columns(max(r, m)):  # the Gram of [B; C], a column block at a time
@@ -148,9 +144,7 @@ class IncrementalBasis:
         self._fold()
         if not self._rank:
             return np.zeros((0, self.dim), dtype)
-        # the rows are orthogonal by construction (to rounding): normalising them is enough, and the
-        # writer measures the error of what it stores anyway
-        rows = self.rows
+        rows = self.rows  # orthogonal by construction (to rounding): normalising them is enough
         norms = np.linalg.norm(rows, axis=1, keepdims=True).clip(1e-300)
         if final:
             rows /= norms.astype(rows.dtype)
