@@ -130,7 +130,7 @@ class FaceMotion:
         """The neutral face to animate, in mm, checked against the decoder's topology (a fitted face: its
         fitted template, whose frames :meth:`_frames` maps to the user's mesh)."""
         scale = unit_scale(units)
-        if mesh is None:
+        if mesh is None or (mesh is self.face and scale == 1.0):  # the bundled face (checked when loaded)
             return self.face
         if isinstance(mesh, (FittedFace, FittedTemplate)) or is_fitted_path(mesh):  # animate its template
             return fitted_neutral(mesh, self.face.faces)
@@ -209,6 +209,7 @@ class FaceMotion:
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
                            blendshapes=weights, uv=getattr(fitted, "uv", None))
+            del v, weights  # a chunk the consumer dropped is freed before the next is decoded
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:
         """Frames of a label sequence, within the size bounds (:mod:`.limits`); with ``num_vertices``,
@@ -259,8 +260,10 @@ class FaceMotion:
         """Animate ``mesh`` (default: the bundled face) through ``labels``; ``frames`` per transition."""
         fps = check_fps(fps)
         neutral = self.neutral(mesh, units)
-        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # the output's vertices
-        return collect(self.generate_chunks(labels, mesh=neutral, seed=seed, frames=frames, fps=fps), total)
+        total = self._total(labels, frames, len(output_topology(neutral)[0]))  # checked once (not in _plan)
+        track, frame_labels = self.landmark_track(labels, seed=seed, frames=frames,
+                                                  neutral_landmarks=neutral.vertices[self.landmark_indices])
+        return collect(self._frames(track, neutral, frame_labels, fps, DEFAULT_CHUNK), total)
 
     def generate_to(self, path: str | os.PathLike, labels: Seq[str], *, format: str | None = None,
                     also: Seq[str | os.PathLike] = (), overwrite: bool = False,
