@@ -108,12 +108,13 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
         fm.generate(labels, seed=0)
     wall, cpu = [], []
     for _ in range(repeats):
-        time.sleep(pause_s)  # > onnxruntime's spin time: each call starts from idle workers
+        if pause_s > 0:
+            time.sleep(pause_s)  # > onnxruntime's spin time: each call starts from idle workers
         c0, t0 = time.process_time(), time.perf_counter()
         fm.generate(labels, seed=0)
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
-    return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats, "decoder": decoder,
+    return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats, "decoder": decoder, "pause_s": pause_s,
             "median_ms": float(np.median(wall)), "p10_ms": float(np.percentile(wall, 10)),
             "p90_ms": float(np.percentile(wall, 90)), "cpu_ms": float(np.median(cpu)), "maxrss_mb": _maxrss_mb()}
 
@@ -129,9 +130,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--legacy-pools", action="store_true", help="intra-op pools in both sessions (before issue 13)")
     ap.add_argument("--decoder", default=None, help="decoder kind (bundles with several kinds)")
+    ap.add_argument("--pause-s", type=float, default=0.05,
+                    help="untimed pause before each timed transition (0: back-to-back calls)")
     a = ap.parse_args(argv)
     if a.what == "transition":
-        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, decoder=a.decoder)
+        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, a.pause_s, decoder=a.decoder)
     else:
         out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))

@@ -2,7 +2,8 @@
 
 Several multi-threaded sessions in one process steal from each other (a session's intra-op workers spin
 after each run), so thread counts and graphs are compared here one process each, run one after the other;
-each process pauses longer than the spin time between its timed calls and reports wall and CPU ms.
+each process pauses longer than the spin time between its timed calls (after idle: caches refilled by
+the shared host's other work) and reports wall and CPU ms; :func:`back_to_back` times calls without the pause.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ from .measure import _child
 
 
 def transition_child(models: Path, threads: int, repeats: int, legacy_pools: bool = False,
-                     decoder: str | None = None) -> dict:
+                     decoder: str | None = None, pause_s: float | None = None) -> dict:
+    """One configuration in a fresh process; ``pause_s`` (default: the child's 50 ms) before each timed call,
+    0 for back-to-back calls."""
     args = ["transition", "--models", str(models), "--threads", str(threads), "--repeats", str(repeats)]
+    args += [] if pause_s is None else ["--pause-s", str(pause_s)]
     return _child(args + (["--legacy-pools"] if legacy_pools else []) + (["--decoder", decoder] if decoder else []))
 
 
@@ -50,6 +54,14 @@ def isolated_transitions(bundles: dict[str, Path], thread_counts: list[int], rep
     if legacy is not None:
         out["legacy_pools"] = {str(t): transition_child(legacy, t, repeats, legacy_pools=True) for t in thread_counts}
     return out
+
+
+def back_to_back(models: Path, thread_counts: list[int], repeats: int) -> dict:
+    """``{threads: child result}`` of back-to-back calls (no pause: a stream, a batch or a busy server, caches
+    warm), one fresh process per thread count, interleaved with the other thread counts' processes twice and
+    the faster median of each kept (the shared machine's drift hits each count alike)."""
+    runs = [{str(t): transition_child(models, t, repeats, pause_s=0.0) for t in thread_counts} for _ in range(2)]
+    return {t: min((r[t] for r in runs), key=lambda r: r["median_ms"]) for t in runs[0]}
 
 
 def speedups(iso: dict) -> dict:

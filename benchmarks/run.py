@@ -81,7 +81,14 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     from facemotion_runtime.threads import default_threads
 
     from .flops import decoder_flops_per_frame
-    from .isolated import decoder_kinds, default_kind, isolated_transitions, kind_transitions, speedups
+    from .isolated import (
+        back_to_back,
+        decoder_kinds,
+        default_kind,
+        isolated_transitions,
+        kind_transitions,
+        speedups,
+    )
 
     cpus = default_threads()
     counts = [1] if quick else list(range(1, cpus + 1))
@@ -101,6 +108,8 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
             bundles["fused_small"] = fused_bundle(st, small, "fused-small")
         _stage(f"isolated transitions: {name}", t_start)
         out["isolated"][name] = isolated_transitions(bundles, counts, reps, legacy=st.models_dir if st is main else None)
+        if st is main:  # the shipped bundle also back-to-back (the threads goal, beside the after-idle rows)
+            out["back_to_back"] = back_to_back(st.models_dir, counts, reps)
         if st is main and decoder_kinds(st.models_dir):  # a bundle with several decoder kinds: each one's time
             out["decoder_kinds"] = kind_transitions(st.models_dir, sorted({1, cpus}), reps)
         _stage(f"decode peers: {name}", t_start)
@@ -149,9 +158,13 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
             by_face[role] |= {"channels": list(SMALL_CHANNELS), "accuracy": SMALL_ACCURACY, "full_size": row("fused")}
     out["transition_ms_by_face"] = by_face
     out["threads_speedup_by_graph"] = {k: speedups(v) for k, v in out["isolated"].items()}
-    ship = out["isolated"][main.face.name]["shipped"]
+    # threads goal: back-to-back calls of the shipped bundle (sustained use); the after-idle ratio (a pause
+    # before each call) beside it
+    ship, idle = out["back_to_back"], out["isolated"][main.face.name]["shipped"]
     out["threads_speedup"] = ship["1"]["median_ms"] / ship[str(max(counts))]["median_ms"]
     out["threads_speedup_worst"] = min(ship["1"]["median_ms"] / ship[str(t)]["median_ms"] for t in counts)
+    out["threads_speedup_after_idle"] = idle["1"]["median_ms"] / idle[str(max(counts))]["median_ms"]
+    out["threads_speedup_after_idle_worst"] = min(idle["1"]["median_ms"] / idle[str(t)]["median_ms"] for t in counts)
     out["speedup_vs_torch_same_decoder"] = out["peers"][main.face.name]["torch_eager_over_shipped_graph"]
     out["bandwidth_floor_fraction"] = {g: v["bandwidth_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
     out["sgemm_floor_fraction"] = {g: v["sgemm_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
@@ -172,6 +185,9 @@ def run(quick: bool, out: Path, thread_counts: list[int], repeats: int | None = 
     res["sgemm_peak_gflops"] = peak
     res["copy_bandwidth"] = {"dram": copy_gbps(64 if quick else 256, 3 if quick else 7),
                              "cache": copy_gbps(4, 20 if quick else 200)}
+    from .idle_effect import idle_effect
+
+    res["idle_effect"] = idle_effect(repeats=5 if quick else 30)
     _stage("faces and models", t_start)
     faces = setups(include_subdivided=subdivided and not quick, include_ict=not quick)
     roles = {"bundled": faces[0]}

@@ -1,0 +1,49 @@
+"""What an idle pause does to the next call on this machine: a memory pass and a pure-CPU loop, each timed
+back-to-back and after a sleep (the regimes of :func:`benchmarks.isolated.back_to_back` and the paused rows).
+
+``python -m benchmarks.idle_effect`` prints the medians (ms); :mod:`benchmarks.run` stores them as
+``idle_effect`` in ``docs/results/performance.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+
+def _median_ms(fn, pause_s: float, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        if pause_s > 0:
+            time.sleep(pause_s)
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def idle_effect(megabytes: float = 7.0, pause_s: float = 0.05, repeats: int = 30) -> dict:
+    """Medians (ms) of a pass over ``megabytes`` of float32 (read + a reduction) and of a pure-Python loop
+    touching no memory, back-to-back and after ``pause_s`` of sleep, with their after / back-to-back ratios."""
+    data = np.ones(int(megabytes * 2**20 / 4), np.float32)
+
+    def memory() -> None:
+        float((data * 2.0).sum())
+
+    def cpu() -> None:
+        s = 0.0
+        for i in range(100_000):
+            s += i * 0.5
+
+    out: dict = {"megabytes": megabytes, "pause_s": pause_s, "repeats": repeats}
+    for name, fn in (("memory_pass", memory), ("cpu_loop", cpu)):
+        warm, idle = _median_ms(fn, 0.0, repeats), _median_ms(fn, pause_s, repeats)
+        out[name] = {"back_to_back_ms": warm, "after_idle_ms": idle, "ratio": idle / warm}
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(idle_effect(), indent=1))
