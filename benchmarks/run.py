@@ -33,7 +33,8 @@ from .peers import decode_peers, torch_compile
 from .sgemm_peak import sgemm_gflops
 
 GOALS = {"transition_ms_1_thread": 15.0, "transition_ms_default": 10.0, "ict_transition_ms_1_thread": 50.0,
-         "threads_speedup": 1.5, "no_thread_count_slower_than_1": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
+         "threads_speedup": 1.5, "threads_speedup_after_idle": 1.5,
+         "no_thread_count_slower_than_1": 1.0, "no_thread_count_slower_after_idle": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
          "peak_rss_stream_3000_mb": 200.0, "wheel_mb": 20.0, "rss_growth_mb_stream": 10.0}
 
 
@@ -54,6 +55,10 @@ def _goals(r: dict) -> dict:
     check("threads_speedup", sp, sp >= GOALS["threads_speedup"])
     worst = r["threads_speedup_worst"]  # the slowest thread count 1..CPUs against 1 thread (1.0: none slower)
     check("no_thread_count_slower_than_1", worst, worst >= GOALS["no_thread_count_slower_than_1"])
+    if "threads_speedup_after_idle" in r:  # the same with a 50 ms pause before each call (one interactive call)
+        sp, worst = r["threads_speedup_after_idle"], r["threads_speedup_after_idle_worst"]
+        check("threads_speedup_after_idle", sp, sp >= GOALS["threads_speedup_after_idle"])
+        check("no_thread_count_slower_after_idle", worst, worst >= GOALS["no_thread_count_slower_after_idle"])
     # like for like: torch eager and our onnxruntime decoder file on the same S2D-Dec architecture, 1 thread
     s = r["speedup_vs_torch_same_decoder"]
     check("speedup_vs_torch", s, s >= GOALS["speedup_vs_torch"])
