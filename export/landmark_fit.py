@@ -2,7 +2,7 @@
 the runtime only multiplies, :mod:`facemotion_runtime.landmark_fit`).
 
 A decoder's landmark vertices miss the landmark displacements it was given (residual ``r`` (68, 3)).
-:func:`correction_weights` makes the fixed matrix ``W`` (N, 68) that spreads ``r`` over the face, so
+:func:`correction_weights` (:mod:`training.s2d.landmark_correction`) makes the fixed matrix ``W`` (N, 68) that spreads ``r`` over the face, so
 ``corrected = decoded + W r`` hits every landmark exactly (``W``'s landmark rows are the identity).
 Column k of ``W`` is the screened harmonic function of the face's uniform graph Laplacian ``L`` that is
 1 at landmark k and 0 at the other landmarks:
@@ -28,54 +28,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.landmark_fit import LANDMARK_FIT_FILE, LANDMARK_FIT_FORMAT, LandmarkFit
 from facemotion_runtime.surface_smooth import MeshLaplacian
+
+from training.s2d.landmark_correction import DROP, correction_weights, mean_edge_mm, stored, uniform_laplacian  # noqa: F401
 
 LENGTHS_MM = (8.0, 16.0, 32.0, 64.0)
 SMOOTH_STEPS = ((0, 1.0), (1, 0.5), (1, 1.0), (2, 0.5), (2, 1.0), (3, 1.0), (4, 1.0))
 ROUGHNESS_LIMIT = 1.2
 TOLERANCE = 0.02  # the fewest smoothing steps within 2 % of the best error (each step costs a pass)
-DROP = 1e-4
 CHUNK = 64
-
-
-def uniform_laplacian(faces: np.ndarray, num_vertices: int) -> sp.csr_matrix:
-    """``L = D - A`` (N, N) of the mesh's edge graph."""
-    f = np.asarray(faces, np.int64)
-    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
-    e = e[e[:, 0] != e[:, 1]]
-    a = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                      shape=(num_vertices, num_vertices)).tocsr()
-    return (sp.diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
-
-
-def mean_edge_mm(vertices: np.ndarray, faces: np.ndarray) -> float:
-    f = np.asarray(faces, np.int64)
-    v = np.asarray(vertices, np.float64)
-    return float(np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1).mean())
-
-
-def correction_weights(vertices: np.ndarray, faces: np.ndarray, landmarks: np.ndarray,
-                       length_mm: float) -> np.ndarray:
-    """``W`` (N, K) float64 of the module docstring."""
-    lm = np.asarray(landmarks, np.int64)
-    n = len(vertices)
-    q = uniform_laplacian(faces, n) + sp.identity(n) * (mean_edge_mm(vertices, faces) / float(length_mm)) ** 2
-    free = np.ones(n, bool)
-    free[lm] = False
-    q = q.tocsr()
-    w = np.zeros((n, len(lm)))
-    w[lm, np.arange(len(lm))] = 1.0
-    w[free] = -spla.splu(q[free][:, free].tocsc()).solve(np.asarray(q[free][:, lm].todense()))
-    return w
-
-
-def stored(w: np.ndarray) -> np.ndarray:
-    """``w`` as it ships: float16, entries with |w| < :data:`DROP` zeroed."""
-    return np.where(np.abs(w) < DROP, 0.0, w).astype(np.float16)
 
 
 def _errors(pred: np.ndarray, truth: np.ndarray) -> float:

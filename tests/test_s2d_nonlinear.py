@@ -45,3 +45,37 @@ def test_section_renders_every_variant():
     text = section(res)
     assert "S2D-Dec 24 ep" in text and "stopped after 5 of 24 epochs" in text and "`hinge`" in text
     assert splice(splice("# x\n## Details\n", text, NONLINEAR_MARK), text, NONLINEAR_MARK).count(NONLINEAR_MARK[0]) == 1
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_then_a_rerun_resumes_instead_of_retraining(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": f"{root}{os.pathsep}{root / 'runtime'}", "OMP_NUM_THREADS": "1",
+           "FACEMOTION_CACHE": str(tmp_path / "cache")}
+    out, md = tmp_path / "nl.json", tmp_path / "s2d.md"
+    args = ["-m", "training.s2d.nonlinear", "--frames", "40", "--test", "10", "--epochs", "2",
+            "--variants", "linear-wide", "--out", str(out), "--markdown", str(md)]
+    ddp = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *args]
+    res = subprocess.run(ddp, cwd=root, env=env, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    entry = json.loads(out.read_text())["results"]["linear-wide"]["s2d_2ep"]
+    assert entry["processes"] == 2 and [e for e, _ in entry["val_curve"]] == [1, 2]
+    assert entry["val_curve"][1][1] < entry["val_curve"][0][1]  # it learns
+    log = (tmp_path / "cache" / "s2d_nonlinear" / "linear-wide-2ep-s0" / "train.log").read_text()
+    assert log.count("world 2") == 1 and log.count("\nepoch ") == 2  # rank 0 alone writes
+    assert "torchrun --nproc_per_node 2 -m training.s2d.nonlinear" in md.read_text()
+    # a run stopped after training (entry missing) resumes from last.pt: scored again, not retrained
+    doc = json.loads(out.read_text())
+    del doc["results"]["linear-wide"]["s2d_2ep"]
+    out.write_text(json.dumps(doc))
+    res = subprocess.run([sys.executable, *args], cwd=root, env=env, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    again = json.loads(out.read_text())["results"]["linear-wide"]["s2d_2ep"]
+    assert again["mm"] == entry["mm"] and again["val_curve"] == entry["val_curve"]
+    assert (tmp_path / "cache" / "s2d_nonlinear" / "linear-wide-2ep-s0" / "train.log").read_text() == log

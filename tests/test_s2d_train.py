@@ -91,6 +91,33 @@ def test_deterministic_and_resume_continues_identically(data, tmp_path):
     assert not torch.equal(sd["state_dict"]["fc.weight"], sa["state_dict"]["fc.weight"])
 
 
+def test_stopped_cosine_run_resumes_identically(data, tmp_path, monkeypatch):
+    # the cosine rate was a numpy float in the optimizer state, which the safe checkpoint loader refused
+    import training.s2d.train as T
+
+    cfg = {"epochs": 3, "val_split": "random", "schedule": "cosine", **SMALL}
+    train_s2d(data, TrainConfig(out=str(tmp_path / "a"), **cfg))
+    calls, evaluate = [], T.evaluate_mm
+
+    def stop_in_the_second_epoch(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return evaluate(*a, **k)
+
+    monkeypatch.setattr(T, "evaluate_mm", stop_in_the_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train_s2d(data, TrainConfig(out=str(tmp_path / "c"), **cfg))
+    monkeypatch.setattr(T, "evaluate_mm", evaluate)
+    assert load_checkpoint(tmp_path / "c" / "last.pt")["epoch"] == 0
+    train_s2d(data, TrainConfig(out=str(tmp_path / "c"), resume=True, **cfg))
+    sa, sc = (load_checkpoint(tmp_path / r / "last.pt") for r in "ac")
+    assert sc["epoch"] == 2 and len(log_epochs(tmp_path / "c" / "train.log")) == 3
+    assert type(sc["optimizer"]["param_groups"][0]["lr"]) is float
+    for k, v in sa["state_dict"].items():
+        torch.testing.assert_close(sc["state_dict"][k], v, rtol=0, atol=0)
+
+
 def test_loss_ablation_modes_train(data, tmp_path):
     for mode in ("dr", "dr+pr"):
         train_s2d(data, TrainConfig(out=str(tmp_path / mode), epochs=1, loss=mode, **SMALL))

@@ -29,9 +29,11 @@ import torch
 from training.data.dataset import FaceData
 
 from . import protocols as P
+from . import refine as R
 from .frames import frame_set
 from .methods import make_factories, method_configs
 from .metrics import ErrorStats, evaluate_method
+from .refine_report import write_refinements
 
 
 @dataclass
@@ -54,6 +56,8 @@ class Settings:
     extras_rig: str | None = None  # cross / transfer / ablation on this rig (default: the first)
     transfer_targets: int = 8
     data: str = "preset"  # "preset" (the synthesiser) or "toy" (training.toy.toy_data, for tests)
+    protocols: tuple[str, ...] = ()  # run only these protocols (empty: all)
+    refine: bool = False  # measure the refinements (training.s2d.refine) instead of writing Tables 1-4
     command: str = ""
     notes: str = ""  # discussion paragraph for docs/s2d.md (from --notes FILE)
 
@@ -96,39 +100,52 @@ def load_sets(rig: str, s: Settings) -> tuple[FaceData, FaceData]:
 
 
 def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict | None = None,
-               also: dict | None = None) -> tuple[dict[str, ErrorStats], dict]:
+               also: dict | None = None, refine: list | None = None) -> tuple[dict[str, ErrorStats], dict]:
     """Pooled errors of each method over the splits; ``info`` holds fold names, timings, fit details,
     (``first``) each method's errors on the first split alone and (``also``) its errors on the extra
     test sets ``also`` ({name: FrameSet}) of the models fitted on the first split.
 
     With ``configs`` ({method: its settings}) each (split, method) result is cached on disk
     (:mod:`training.s2d.result_cache`), so a repeated or extended run (more folds) skips what it has
-    already measured."""
+    already measured. With ``refine`` (per split: its clean test FaceData, or None) each method is also
+    scored after the refinements of :mod:`training.s2d.refine`, from the same predictions;
+    ``info["refined"]`` holds {method: {variant: RefinedStats}} pooled over the splits."""
     from . import result_cache
 
     pooled: dict[str, ErrorStats] = {}
-    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}, "cached": 0, "also": {}}
+    info: dict = {"splits": [], "seconds": {}, "details": {}, "first": {}, "cached": 0, "also": {}, "refined": {}}
     for i, sp in enumerate(splits):
         fs = frame_set(sp.test)
+        refiner = clean = None
         n_train = sum(len(t.vertices) for t in sp.train.takes)
         info["splits"].append(f"{sp.name}: {n_train} train / {len(fs)} test frames")
         extra = (also or {}) if i == 0 else {}
         data_key = None if configs is None else result_cache.split_digest(sp.train, sp.test, extra)
         for name, make in factories.items():
-            key = None if data_key is None else result_cache.key(data_key, name, configs.get(name, {}))
+            cfg = (configs or {}).get(name, {})
+            cfg = cfg if refine is None else {**cfg, "refine": R.settings()}
+            key = None if data_key is None else result_cache.key(data_key, name, cfg)
             hit = None if key is None else result_cache.load(key)
             was_cached = hit is not None
             if hit is None:
                 t0 = time.time()
                 method = make().fit(sp.train)
                 fit_s = time.time() - t0
-                st = evaluate_method(method, fs)
+                refined = None
+                if refine is not None:
+                    if refiner is None:  # from the training side only, once per split
+                        refiner = R.build_refiner(sp.train)
+                        clean = None if refine[i] is None else frame_set(refine[i])
+                    refined = R.score(method, name, fs, clean, refiner)
+                    st = refined[R.BEFORE].error
+                else:
+                    st = evaluate_method(method, fs)
                 det = {k: getattr(method, k) for k in ("k99_", "lam_", "n_components_", "retained_", "steps_")
                        if getattr(method, k, None) is not None}
                 if getattr(method, "log_", ""):
                     det["epochs"] = sum(1 for ln in method.log_.splitlines() if ln.startswith("epoch"))
                 hit = {"stats": st, "details": det, "seconds": time.time() - t0, "fit_seconds": fit_s,
-                       "also": {k: evaluate_method(method, v) for k, v in extra.items()}}
+                       "also": {k: evaluate_method(method, v) for k, v in extra.items()}, "refined": refined}
                 if key is not None:
                     result_cache.save(key, hit)
             else:
@@ -141,6 +158,9 @@ def run_splits(splits: list[P.Split], factories: dict, label: str, configs: dict
             info["details"].setdefault(name, []).append({**hit["details"], "mm": round(st.mean, 3)})  # per split
             for k, v in hit.get("also", {}).items():
                 info["also"].setdefault(k, {})[name] = v
+            for variant, rs in (hit.get("refined") or {}).items():
+                have = info["refined"].setdefault(name, {})
+                have[variant] = rs if variant not in have else have[variant].merge(rs)
             _log(f"{label} | {sp.name[:60]} | {name}: {st.mean:.3f} ± {st.std:.3f} mm "
                  f"(fit {hit['fit_seconds']:.0f} s{', from the cache' if was_cached else ''})")
     return pooled, info
@@ -170,16 +190,27 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
                     f"{sum(len(t.vertices) for t in emo.takes)} frames (frame_step {s.emo_step}); "
                     f"{coma.num_vertices} vertices")
     extras = rig == (s.extras_rig or s.rigs[0])
+    clean = R.clean_tests(rig, s, _log)
 
     def run(proto: str, splits: list[P.Split], figures: bool = False, also: dict | None = None) -> None:
-        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", configs, also=also)
+        if s.protocols and proto not in s.protocols:
+            return
+        refine = None if not s.refine else [clean(sp, proto) for sp in splits]
+        stats[proto], info[proto] = run_splits(splits, factories, f"{rig}/{proto}", configs, also=also,
+                                               refine=refine)
         res[proto] = {m: st.summary() for m, st in stats[proto].items()}
-        write_outputs(state, s, out, figures=figures)
+        if s.refine:  # only the refinements' JSON key and block: Tables 1-4 stay as they are
+            state.setdefault("refined", {}).setdefault(rig, {})[proto] = info[proto]["refined"]
+            write_refinements(state, s, out)
+        else:
+            write_outputs(state, s, out, figures=figures)
 
     # most important first, so a run cut short still has Table 1's two main protocols
     run("expression", P.expression_folds(coma, s.folds)[:nf], figures=True)
     run("identity", P.identity_folds(coma, s.folds)[:nf], figures=True)
-    if extras:
+    if extras and s.refine:  # the talking-track transfer and the loss ablation are not refined
+        run("cross", [P.Split("train coma-like, test emotions", coma, emo)])
+    elif extras:
         talk = _talking_set(rig, s)
         run("cross", [P.Split("train coma-like, test emotions", coma, emo)], also=talk and {"transfer": talk[0]})
         if talk:
@@ -190,6 +221,8 @@ def evaluate_rig(rig: str, s: Settings, out: Path, state: dict) -> None:
     run("identity_holdout", [P.identity_holdout(emo, 10, s.seed)], figures=True)
     if extras:
         run("cross_reverse", [P.Split("train emotions, test coma-like", emo, coma)])
+    if s.refine:
+        return
     info["seconds"] = time.time() - t_rig
     parts = [v for v in info.values() if isinstance(v, dict) and isinstance(v.get("seconds"), dict)]
     info["compute_seconds"] = sum(sum(v["seconds"].values()) for v in parts)  # as measured, cached or not
@@ -305,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=1,
                    help="run the rigs in this many parallel processes (one thread each), then merge")
     p.add_argument("--notes", default=None, help="a markdown file: the discussion paragraph of s2d.md")
+    p.add_argument("--protocols", default=None, help="comma-separated subset of the protocols (default: all)")
+    p.add_argument("--refine", action="store_true", help="score each method + landmark fit (+ smoothing, S2D-Dec); "
+                   "writes only results/s2d.json's 'refinements' and its s2d.md block (training.s2d.refine_report)")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite the outputs from the cached results of an earlier run with the same settings")
     a = p.parse_args(argv)
@@ -318,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
         s.max_folds[rig] = int(n)
     if a.methods:
         s.methods = tuple(a.methods.split(","))
+    if a.protocols:
+        s.protocols = tuple(a.protocols.split(","))
+    s.refine = a.refine
     if a.extras_rig:
         s.extras_rig = a.extras_rig
     if a.s2d_minutes is not None:

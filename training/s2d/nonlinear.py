@@ -22,11 +22,16 @@ vertices, skin weight > 0.5; ``cheek_mm`` only where the corrective shape moves 
 * S2D-Dec (:func:`training.s2d.train.train_s2d`, cosine decay) at a short and a long epoch count.
 
 The roughness of each decoder's fields against the truth's (:class:`facemotion_runtime.surface_smooth.
-MeshLaplacian`) is reported too. Resumable: every result is written to the JSON as it lands, and an
-entry already there is kept::
+MeshLaplacian`) is reported too. Resumable: every result is written to the JSON as it lands, an
+entry already there is kept, and a training that was stopped resumes from its ``last.pt`` (in
+``$FACEMOTION_CACHE/s2d_nonlinear/``). Each run's validation curve (``val_mm`` per epoch, from its
+``train.log``) goes into the JSON and the error-vs-epochs plot ``docs/img/s2d_nonlinear_epochs.png``
+(:mod:`training.s2d.nonlinear_plot`). Under ``torchrun --nproc_per_node K`` every S2D-Dec training runs
+with DistributedDataParallel (gloo, global batch 16) and only rank 0 writes::
 
     nice -n 10 python -m training.s2d.nonlinear [--frames 1400 --test 400 --epochs 8,32] \
         [--out docs/results/s2d_nonlinear.json] [--report]   # --report: only the docs/s2d.md block
+    nice -n 19 torchrun --standalone --nproc_per_node 2 -m training.s2d.nonlinear --variants corrective --epochs 96
 """
 
 from __future__ import annotations
@@ -34,13 +39,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 from facemotion_runtime._atomic import atomic_path
 from facemotion_runtime.surface_smooth import MeshLaplacian
 
+from training import distributed
 from training.cache import cache_root
 from training.data.rig_files import repo_root
 
@@ -50,6 +55,7 @@ VARIANTS = {"linear": ("linear", 1.0), "hinge": ("hinge", 1.0), "linear-wide": (
             "hinge-wide": ("hinge", 2.0), "corrective": ("corrective", 2.0)}
 CORRECTIVE_MM = 4.0  # peak of the cheek bulge at jawOpen = 2, mouthSmile_L = 1
 LANDMARK_CLEARANCE_MM = 12.0
+PLOT = "s2d_nonlinear_epochs.png"
 
 
 def sample_weights(rig, frames: int, jaw_max: float, seed: int) -> np.ndarray:
@@ -116,7 +122,21 @@ def scores(pred: np.ndarray, true: np.ndarray, masks: dict, lap: MeshLaplacian) 
             "roughness_ratio": round(float(lap.roughness(pred, moving).mean() / lap.roughness(true, moving).mean()), 3)}
 
 
+def read_log(log: Path) -> tuple[list[list[float]], float]:
+    """([[epoch (1-based), val_mm], ...], training minutes summed over the epochs, resumed runs included)
+    of a ``train.log`` (``([], 0.0)`` when there is none)."""
+    rows, secs = [], 0.0
+    for line in (log.read_text().splitlines() if log.is_file() else []):
+        tok = line.split()
+        if tok[:1] == ["epoch"] and "val_mm" in tok:
+            rows.append([int(tok[1]) + 1, round(float(tok[tok.index("val_mm") + 1]), 4)])
+            secs += float(tok[tok.index("seconds") + 1]) if "seconds" in tok else 0.0
+    return rows, round(secs / 60, 1)
+
+
 def _save(out: Path, res: dict) -> None:
+    if distributed.rank() != 0:  # under torchrun only rank 0 writes
+        return
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(res, indent=1) + "\n")
@@ -133,6 +153,7 @@ def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variant
     from .train import S2DArrays, TrainConfig, predict, train_s2d
 
     torch.set_num_threads(1)
+    _, world = distributed.setup()
     res = json.loads(out.read_text()) if out.is_file() else {}
     res.setdefault("results", {})
     rig = make_rig()
@@ -165,28 +186,35 @@ def run(out: Path, frames: int, test: int, epochs: list[int], seed: int, variant
     for ep in epochs:  # every variant at the short count first, then the long one
         for name in variants:
             entry, key = res["results"][name], f"s2d_{ep}ep"
+            folder = cache_root("s2d_nonlinear", f"{name}-{ep}ep-s{seed}")
             if key in entry:
+                if "val_curve" not in entry[key] and (folder / "train.log").is_file():  # runs from before the curve
+                    entry[key]["val_curve"] = read_log(folder / "train.log")[0]
+                    _save(out, res)
                 continue
             x_tr, y_tr, x_te, y_te = data[name]
-            folder = cache_root("s2d_nonlinear", f"{name}-{ep}ep-s{seed}")
             if partial:  # score the best checkpoint of a run that was stopped early, marked as such
                 if (folder / "best.pt").is_file():
                     from .checkpoint import load_checkpoint
 
                     done = int(load_checkpoint(folder / "last.pt")["epoch"]) + 1
                     entry[f"{key}_stopped"] = {**scores(predict(load_decoder(folder / "best.pt"), x_te), y_te, masks, lap),
-                                               "epochs": ep, "epochs_run": done}
+                                               "epochs": ep, "epochs_run": done,
+                                               "val_curve": read_log(folder / "train.log")[0]}
                     _save(out, res)
                 continue
-            t0 = time.time()
             arr = S2DArrays(x_tr, y_tr, np.zeros(len(x_tr), np.int64), rig.neutral.astype(np.float32),
                             np.asarray(rig.faces, np.int64), lm, f"procedural one subject, {name}")
-            cfg = TrainConfig(out=str(folder), epochs=ep, seed=seed,
-                              val_split="random", schedule="cosine", threads=1, progress=False)
+            cfg = TrainConfig(out=str(folder), epochs=ep, seed=seed, val_split="random", schedule="cosine",
+                              threads=1, progress=False, resume=True)
             dec = load_decoder(train_s2d(arr, cfg))
-            entry[key] = {**scores(predict(dec, x_te), y_te, masks, lap), "epochs": ep,
-                          "minutes": round((time.time() - t0) / 60, 1)}
-            print(f"{name} {key}: {entry[key]}", file=sys.stderr, flush=True)
+            entry.pop(f"{key}_stopped", None)
+            curve, minutes = read_log(folder / "train.log")
+            entry[key] = {**scores(predict(dec, x_te), y_te, masks, lap), "epochs": ep, "processes": world,
+                          "minutes": minutes, "val_curve": curve}
+            if distributed.rank() == 0:
+                print(f"{name} {key}: { {k: v for k, v in entry[key].items() if k != 'val_curve'} }",
+                      file=sys.stderr, flush=True)
             _save(out, res)
     return res
 
@@ -198,7 +226,8 @@ def section(res: dict) -> str:
     epochs = sorted({int(k[4:].split("ep")[0]) for e in res["results"].values() for k in e if k.startswith("s2d_")})
     cols = ["linear map"] + [f"S2D-Dec {e} ep" for e in epochs]
     lines = [NONLINEAR_MARK[0], "\n## Where would S2D-Dec win? Non-linear data vs training length (rig `ours`)\n",
-             f"`{res.get('command', 'python -m training.s2d.nonlinear')}`: {res['rig']}, {res['train_frames']} "
+             ", ".join(f"`{c}`" for c in res.get("commands") or [res.get("command", "python -m training.s2d.nonlinear")])
+             + f": {res['rig']}, {res['train_frames']} "
              f"training / {res['test_frames']} held-out frames of random weights (jawOpen + {len(res['shapes']) - 1} "
              "mouth/brow shapes), the same frames for every decoder. Mean per-vertex error (mm) over all vertices; "
              "in brackets over the jaw's vertices / the corrective shape's vertices. `non-linear part` = how far "
@@ -214,13 +243,19 @@ def section(res: dict) -> str:
         lines.append(f"| `{name}` (jaw {e['jaw']}, jawOpen <= {e['jaw_open_max']:g}) | {e['nonlinear_part_mm']:.3f} / "
                      f"{e.get('nonlinear_part_cheek_mm', float('nan')):.3f} | "
                      + " | ".join(cells) + " |")
+    if any(k.startswith("s2d_") for e in res["results"].values() for k in e):
+        lines.append(f"\n![S2D-Dec error vs epochs](img/{PLOT})\n")
     lines.append(NONLINEAR_MARK[1])
     return "\n".join(lines) + "\n"
 
 
 def write_section(res: dict, markdown: Path) -> None:
+    """The docs block into ``markdown`` and the plot into ``img/`` beside it."""
+    from .nonlinear_plot import plot_epochs
     from .report_md import NONLINEAR_MARK, splice
 
+    if any(k.startswith("s2d_") for e in res["results"].values() for k in e):
+        plot_epochs(res, markdown.parent / "img" / PLOT)
     with atomic_path(markdown) as tmp:
         tmp.write_text(splice(markdown.read_text() if markdown.is_file() else "", section(res), NONLINEAR_MARK))
 
@@ -243,10 +278,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     res = run(a.out, a.frames, a.test, [int(e) for e in a.epochs.split(",") if e], a.seed, a.variants.split(","),
               a.partial)
-    res["command"] = "python -m training.s2d.nonlinear " + " ".join(argv if argv is not None else sys.argv[1:])
-    _save(a.out, res)
-    write_section(res, a.markdown)
-    print(json.dumps(res, indent=1))
+    if distributed.rank() == 0:
+        cmd = distributed.launch_command("training.s2d.nonlinear") + " " + " ".join(
+            argv if argv is not None else sys.argv[1:])
+        res["commands"] = [c for c in res.get("commands", [res.get("command")]) if c and c != cmd] + [cmd]
+        res["command"] = cmd
+        _save(a.out, res)
+        write_section(res, a.markdown)
+        print(json.dumps({k: v for k, v in res.items() if k != "results"}, indent=1))
+    distributed.teardown()
     return 0
 
 

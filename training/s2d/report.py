@@ -2,7 +2,8 @@
 
 :func:`write_outputs` saves this run's rig states (:mod:`.eval_state`), merges the other rigs', and writes
 the JSON, the figures (:mod:`.report_figures`) and the markdown (:mod:`.report_md`). The section
-``benchmarks.decoder_quality`` measured (``decoder_quality`` in the JSON, the marked block of the markdown) is kept.
+``benchmarks.decoder_quality`` measured (``decoder_quality`` in the JSON, the marked block of the markdown) and the
+refinements (``refinements``, :mod:`.refine_report`) are kept.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .eval_state import merged_state, save_rig_states
 from .report_figures import cumulative_plot, heatmap_figure
 from .report_md import MARKS, PROTOCOLS, marked_block, render_markdown, splice
 
-KEPT_KEYS = ("decoder_quality",)
+KEPT_KEYS = ("decoder_quality", "refinements")
 
 
 def _atomic_write(path: Path, text: str) -> None:

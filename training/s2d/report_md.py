@@ -186,10 +186,11 @@ def _num(v) -> str:
 
 
 #: the blocks of docs/s2d.md that other scripts write (kept when the report reruns):
-#: :mod:`benchmarks.decoder_quality` and :mod:`training.s2d.nonlinear`
+#: :mod:`benchmarks.decoder_quality`, :mod:`training.s2d.nonlinear` and ``evaluate --refine``
 MARK = ("<!-- decoder-quality -->", "<!-- /decoder-quality -->")
 NONLINEAR_MARK = ("<!-- nonlinear -->", "<!-- /nonlinear -->")
-MARKS = (MARK, NONLINEAR_MARK)
+REFINE_MARK = ("<!-- refinements -->", "<!-- /refinements -->")
+MARKS = (MARK, NONLINEAR_MARK, REFINE_MARK)
 
 
 def marked_block(markdown: str, mark: tuple[str, str] = MARK) -> str | None:

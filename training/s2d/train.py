@@ -156,7 +156,8 @@ def learning_rate(cfg: TrainConfig, epoch: float, minutes: float = 0.0) -> float
         if cfg.max_minutes:
             t = max(t, minutes / cfg.max_minutes)
         t = min(max(t, 0.0), 1.0)
-        return cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * t)))
+        # a Python float: a numpy scalar in the optimizer state makes last.pt unreadable to the safe loader
+        return float(cfg.lr * (0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * t))))
     raise ValueError(f"schedule must be 'constant' or 'cosine', got {cfg.schedule!r}")
 
 
