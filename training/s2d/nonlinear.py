@@ -239,6 +239,7 @@ def section(res: dict) -> str:
             r = e.get(key) or e.get(f"{key}_stopped")
             cells.append("-" if r is None else f"{r['mm']:.4f} ({r['jaw_mm']:.3f} / {r['cheek_mm']:.3f})"
                          + (f", {r['minutes']:.0f} min" if "minutes" in r else "")
+                         + (f" on {r['processes']} processes" if r.get("processes", 1) > 1 else "")
                          + (f", stopped after {r['epochs_run']} of {r['epochs']} epochs" if "epochs_run" in r else ""))
         lines.append(f"| `{name}` (jaw {e['jaw']}, jawOpen <= {e['jaw_open_max']:g}) | {e['nonlinear_part_mm']:.3f} / "
                      f"{e.get('nonlinear_part_cheek_mm', float('nan')):.3f} | "

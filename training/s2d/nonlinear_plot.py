@@ -54,7 +54,7 @@ def plot_epochs(res: dict, path: Path) -> Path:
         ax.minorticks_off()
         ax.set_xlabel("S2D-Dec training epochs (each run: cosine decay over its epochs)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("mean per-vertex error (mm)")
+    axes[0].set_ylabel(f"mean per-vertex error (mm; < {FLOOR:g} drawn at {FLOOR:g})")
     axes[1].legend(fontsize=7, loc="center right")
     fig.suptitle("S2D-Dec vs the linear map of the landmarks with training length (rig 'ours', one subject)")
     fig.tight_layout()

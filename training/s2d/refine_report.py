@@ -32,6 +32,7 @@ def refinements(state: dict, settings, old: dict | None = None) -> dict:
             out.setdefault(rig, {})[proto] = {m: {v: rs.summary() for v, rs in vs.items()} for m, vs in methods.items()}
             info = state["info"].get(rig, {}).get(proto, {})
             out[rig][proto]["_splits"] = list(info.get("splits", []))
+            out[rig][proto]["_seconds"] = {m: round(v) for m, v in info.get("seconds", {}).items()}  # fit + test
     out["settings"] = {**R.settings(), "command": getattr(settings, "command", ""),
                        "s2d_config": dict(settings.s2d_config), "n3dmm_config": dict(settings.n3dmm_config),
                        "coma_step": settings.coma_step, "emo_step": settings.emo_step, "folds": settings.folds}
@@ -57,7 +58,9 @@ def section(ref: dict) -> str:
     for rig in [r for r in ref if r != "settings"]:
         for proto, methods in ref[rig].items():
             name = PROTOCOLS.get(proto) or EXTRAS.get(proto) or proto
-            lines += [f"**rig `{rig}`, {name}** ({len(methods.get('_splits', []))} split(s))\n",
+            secs = ", ".join(f"{m} {v} s" for m, v in methods.get("_seconds", {}).items())
+            lines += [f"**rig `{rig}`, {name}** ({len(methods.get('_splits', []))} split(s); fit + test time: "
+                      f"{secs or '-'})\n",
                       "| method | variant | error mm | change vs as trained | landmark residual max / mean mm | "
                       "roughness ratio |", "|---|---|---|---|---|---|"]
             for method, vs in methods.items():
