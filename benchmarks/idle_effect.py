@@ -1,5 +1,8 @@
-"""What an idle pause does to the next call on this machine: a memory pass and a pure-CPU loop, each timed
-back-to-back and after a sleep (the regimes of :func:`benchmarks.isolated.back_to_back` and the paused rows).
+"""What an idle pause does to the next call on this machine: a memory pass, a pure-CPU loop, and two threads
+working at once (each timed back-to-back and after a sleep: the regimes of
+:func:`benchmarks.isolated.back_to_back` and the paused rows). On a virtual machine whose idle vCPU is
+parked by the host, the second core comes back some milliseconds after the work starts: the pair's
+parallel speed-up is the number that shows it.
 
 ``python -m benchmarks.idle_effect`` prints the medians (ms); :mod:`benchmarks.run` stores them as
 ``idle_effect`` in ``docs/results/performance.json``.
@@ -7,8 +10,10 @@ back-to-back and after a sleep (the regimes of :func:`benchmarks.isolated.back_t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -42,6 +47,30 @@ def idle_effect(megabytes: float = 7.0, pause_s: float = 0.05, repeats: int = 30
     for name, fn in (("memory_pass", memory), ("cpu_loop", cpu)):
         warm, idle = _median_ms(fn, 0.0, repeats), _median_ms(fn, pause_s, repeats)
         out[name] = {"back_to_back_ms": warm, "after_idle_ms": idle, "ratio": idle / warm}
+    out["two_threads"] = two_threads(pause_s, repeats)
+    return out
+
+
+def two_threads(pause_s: float = 0.05, repeats: int = 30, updates: int = 40) -> dict:
+    """Parallel speed-up of two threads each hashing ``updates`` x 256 KB (hashlib releases the GIL; the data
+    stays in the caches): ``2 x one task / the pair``, back-to-back and after ``pause_s`` of sleep."""
+    data = b"\0" * (256 * 1024)
+
+    def task() -> None:
+        h = hashlib.sha256()
+        for _ in range(updates):
+            h.update(data)
+
+    with ThreadPoolExecutor(1) as pool:
+        def pair() -> None:
+            f = pool.submit(task)
+            task()
+            f.result()
+
+        out: dict = {"task_kib": 256 * updates}
+        for name, pause in (("back_to_back", 0.0), ("after_idle", pause_s)):
+            one, both = _median_ms(task, pause, repeats), _median_ms(pair, pause, repeats)
+            out[name] = {"one_ms": one, "pair_ms": both, "parallel_speedup": 2 * one / both}
     return out
 
 

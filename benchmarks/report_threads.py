@@ -45,15 +45,20 @@ def threads_section(r: dict) -> list[str]:
             L.append(f"| {face} | {g} | " + " | ".join(cells) + " |")
     sp = r["threads_speedup_by_graph"]
     b2b, ie = r.get("back_to_back") or {}, r.get("idle_effect") or {}
+    tt = ie.get("two_threads") or {}
     L += ["", f"`threads_speedup` (bundled face as shipped, {cpus} threads vs 1, back-to-back calls in a fresh "
           f"process per thread count, the faster of two interleaved rounds): **{_f(r['threads_speedup'], 2)}x** ("
           + ", ".join(f"{t} thread(s) {_f(v['median_ms'])} ms wall / {_f(v['cpu_ms'])} ms CPU" for t, v in b2b.items())
           + f"); after an idle pause of 50 ms before each call (the table above): "
           f"**{_f(r.get('threads_speedup_after_idle', float('nan')), 2)}x**. The two regimes differ because the "
-          "pause lets the shared host's other work refill the caches: the call then reads the shapes "
-          "(~10 MB) from DRAM, where two threads share one memory bus (`idle_effect`, same run: a numpy pass over "
-          f"7 MB took {_f(ie.get('memory_pass', {}).get('ratio', float('nan')), 2)}x as long after a 50 ms sleep "
-          f"as back-to-back, a pure-CPU loop {_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x). "
+          "machine itself changes after idle (`idle_effect`, same run): two threads hashing in-cache data (no "
+          f"memory traffic, no GIL) ran {_f(tt.get('back_to_back', {}).get('parallel_speedup', float('nan')), 2)}x "
+          f"as fast as one back-to-back but {_f(tt.get('after_idle', {}).get('parallel_speedup', float('nan')), 2)}x "
+          f"after a 50 ms sleep (tasks of {_f(tt.get('back_to_back', {}).get('one_ms', float('nan')))} ms): this "
+          "virtual machine's idle vCPU is parked by the host and comes back some milliseconds after work starts, "
+          "which is most of a 30-frame transition; memory is also colder after the pause (a numpy pass over 7 MB "
+          f"took {_f(ie.get('memory_pass', {}).get('ratio', float('nan')), 2)}x as long, a pure-CPU loop "
+          f"{_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x). "
           "Back-to-back is what a "
           "stream (`generate_to`), a batch or a busy server sees; after-idle is one interactive call. "
           "Per graph and thread count (after idle): " + "; ".join(
