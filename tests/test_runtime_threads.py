@@ -117,3 +117,46 @@ def test_one_thread_means_one_cpu_for_the_rig_kinds(tmp_path_factory):
         fm.decode(d)
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     assert cpu <= 1.2 * wall + 0.01, (cpu, wall)
+
+
+def _occupy(model, seconds: float) -> threading.Event:
+    """Hold the model's one pool worker (a worker whose core is parked) until the returned event is set."""
+    release = threading.Event()
+    model._executor().submit(release.wait, seconds)
+    return release
+
+
+def test_a_late_worker_does_not_hold_the_caller_up(tmp_path_factory):
+    # s2d kind: the caller runs every chunk itself and does not wait for a helper that never started
+    models = cached_models(tmp_path_factory)
+    labels = ["neutral", "high_smile", "neutral"]
+    ref = FaceMotion.load(models, threads=1).generate(labels, seed=3).vertices
+    fm = FaceMotion.load(models, threads=2)
+    fm.generate(labels, seed=3)
+    release = _occupy(fm.bundle.decoder, 5.0)
+    try:
+        t0 = time.perf_counter()
+        out = fm.generate(labels, seed=3).vertices
+        waited = time.perf_counter() - t0
+    finally:
+        release.set()
+    assert waited < 2.0, f"generate waited {waited:.2f} s for a busy worker"
+    assert np.array_equal(out, ref)
+
+
+def test_a_late_worker_does_not_hold_the_linear_solve_up():
+    # the bundled default (linear kind): the weights' solve queued behind a busy worker is solved by the caller
+    ref = FaceMotion.load(threads=1).generate(["neutral", "mouth_open"], seed=2)
+    fm = FaceMotion.load(threads=2)
+    assert fm.decoder.kind == "linear"
+    fm.generate(["neutral", "mouth_open"], seed=2)
+    product = fm.decoder.fused or fm.decoder.matmul
+    release = _occupy(product.model, 5.0)
+    try:
+        t0 = time.perf_counter()
+        seq = fm.generate(["neutral", "mouth_open"], seed=2)
+        waited = time.perf_counter() - t0
+    finally:
+        release.set()
+    assert waited < 2.0, f"generate waited {waited:.2f} s for a busy worker"
+    assert np.array_equal(seq.vertices, ref.vertices) and np.array_equal(seq.blendshapes, ref.blendshapes)

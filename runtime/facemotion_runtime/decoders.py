@@ -244,13 +244,19 @@ class LinearDecoder(Decoder):
 
     def _beside(self, landmark_displacement: np.ndarray, base: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """The frames and the weights: the weights' solve is submitted first to the product's pool, whose
-        worker then joins the vertex blocks; the caller's thread runs blocks from the start."""
+        worker then joins the vertex blocks; the caller's thread runs blocks from the start, and the solve
+        itself if the worker has not begun it when the blocks are done."""
         product = self.fused or self.matmul
         if product is None:
             return self._dense(landmark_displacement, base), self.blendshapes(landmark_displacement, None)
         c = self.coefficients(landmark_displacement)
-        weights = product.model.submit(lambda: self._weights_of(landmark_displacement, None, c))
-        return self._dense(landmark_displacement, base, c), weights.result()
+
+        def solve() -> np.ndarray:
+            return self._weights_of(landmark_displacement, None, c)
+
+        weights = product.model.submit(solve)
+        frames = self._dense(landmark_displacement, base, c)
+        return frames, product.model.claim(weights, solve)  # not started by then: solved here
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
         return self._weights_of(landmark_displacement, dense, None)

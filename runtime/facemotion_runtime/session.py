@@ -214,8 +214,9 @@ class OnnxModel:
             try:
                 work()
             finally:
-                for f in futures:
-                    f.result()
+                for f in futures:  # a helper that has not started finds nothing left: it is not waited for
+                    if not f.cancel():
+                        f.result()
         else:
             work()
 
@@ -231,6 +232,13 @@ class OnnxModel:
                 done.set_exception(exc)
             return done
         return self._executor().submit(fn)
+
+    @staticmethod
+    def claim(future: Future[T], fn: Callable[[], T]) -> T:
+        """The result of ``future`` (from :meth:`submit` of ``fn``), or ``fn()`` on the caller's thread when no
+        worker has started it yet: a worker whose core is parked (an idle virtual CPU comes back milliseconds
+        late) never holds the caller up, so no thread count is slower than one."""
+        return fn() if future.cancel() else future.result()
 
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
