@@ -59,7 +59,9 @@ def threads_section(r: dict) -> list[str]:
           "which is most of a 30-frame transition; memory is also colder after the pause (a numpy pass over 7 MB "
           f"took {_f(ie.get('memory_pass', {}).get('ratio', float('nan')), 2)}x as long, a pure-CPU loop "
           f"{_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x). "
-          "Back-to-back is what a "
+          "Work that no worker has started when the calling thread is done (a helper still queued, the weights' "
+          "solve) is done by the calling thread (`OnnxModel.run_tasks`, `OnnxModel.claim`), so a parked core makes "
+          "a call no slower than one thread would be, not slower than that. Back-to-back is what a "
           "stream (`generate_to`), a batch or a busy server sees; after-idle is one interactive call. "
           "Per graph and thread count (after idle): " + "; ".join(
               f"{face}/{g}: " + ", ".join(f"{t}: {_f(v, 2)}x" for t, v in rows.items())
