@@ -12,9 +12,9 @@ from training.gan.losses import critic_loss, generator_loss, gradient_penalty
 from training.gan.models import Critic, ExportGenerator, Generator, ModelConfig
 
 
-def _nets(num_labels: int = 13):
+def _nets(num_labels: int = 13, **kw):
     torch.manual_seed(0)
-    cfg = ModelConfig(num_labels=num_labels)
+    cfg = ModelConfig(num_labels=num_labels, **kw)
     p = st.normalise_point(torch.randn(29, 68, 3, dtype=torch.float64)).float()
     return cfg, Generator(cfg, p), Critic(cfg)
 
@@ -61,9 +61,10 @@ def test_sized_for_cpu():
 
 
 @pytest.mark.filterwarnings("ignore")
-def test_onnx_export_matches_onnxruntime(tmp_path):
+@pytest.mark.parametrize("amp_from_motion", [False, True])
+def test_onnx_export_matches_onnxruntime(tmp_path, amp_from_motion):
     ort = pytest.importorskip("onnxruntime")
-    _, G, _ = _nets()
+    _, G, _ = _nets(amp_from_motion=amp_from_motion)
     model = ExportGenerator(G, -1.2, 0.4).eval()
     z = torch.randn(3, 128)
     s, e = torch.tensor([0, 5, 12]), torch.tensor([3, 0, 12])
@@ -81,3 +82,40 @@ def test_onnx_export_matches_onnxruntime(tmp_path):
         q_t, a_t = model(z2, s2, e2)
     np.testing.assert_allclose(q_ort, q_t.numpy(), atol=1e-5)
     np.testing.assert_allclose(a_ort, a_t.numpy(), rtol=1e-5)
+
+
+def test_an_amplitude_head_that_sees_the_motion_starts_as_the_old_one_when_fine_tuned():
+    from training.gan.models import adapt_generator_state
+
+    torch.manual_seed(0)
+    old_cfg = ModelConfig(num_labels=4)
+    p = torch.randn(29, 204)
+    p = p / p.norm() * 29**0.5
+    old = Generator(old_cfg, p)
+    new = Generator(ModelConfig(num_labels=4, amp_from_motion=True), p)
+    assert new.amp[0].weight.shape[1] == old.amp[0].weight.shape[1] + old_cfg.gen_channels
+    new.load_state_dict(adapt_generator_state(old.state_dict(), new))
+    z, s, e = torch.randn(5, 128), torch.tensor([0, 1, 2, 3, 0]), torch.tensor([1, 2, 3, 0, 2])
+    (v0, a0), (v1, a1) = old(z, s, e), new(z, s, e)
+    torch.testing.assert_close(v1, v0, rtol=0, atol=0)
+    torch.testing.assert_close(a1, a0, rtol=0, atol=1e-6)
+    new.amp[0].weight.data[:, -old_cfg.gen_channels:] = 1.0  # once trained, the amplitude follows the motion
+    assert not torch.allclose(new(z, s, e)[1], a0)
+
+
+def test_a_critic_that_sees_the_end_move_scores_it_and_fine_tunes_from_an_older_critic():
+    from training.gan.models import adapt_critic_state, end_displacement
+
+    _, G, old = _nets(4)
+    cfg, _, D = _nets(4, critic_sees_end=True)
+    D.set_reference(G.p, -1.0, 0.5, 0.05)
+    D.load_state_dict(adapt_critic_state(old.state_dict(), D))
+    s, e = torch.randint(0, 4, (6,)), torch.randint(0, 4, (6,))
+    v, a = G(torch.randn(6, 128), s, e)
+    torch.testing.assert_close(D(v, a, s, e), old(v, a, s, e))  # new inputs start at zero weight
+    torch.nn.init.normal_(D.fc[0].weight)
+    longer = D(v, a + 1.0, s, e) - D(v, a, s, e)  # the end move scales with the amplitude
+    assert float(longer.abs().max()) > 0
+    move = end_displacement(G.p, v, a, torch.tensor(-1.0), torch.tensor(0.5))
+    twice = end_displacement(G.p, v, a + float(np.log(2.0)) / 0.5, torch.tensor(-1.0), torch.tensor(0.5))
+    torch.testing.assert_close(twice, 2 * move)

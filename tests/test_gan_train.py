@@ -148,3 +148,38 @@ def test_fine_tune_from_a_checkpoint_with_the_diversity_losses(tmp_path):
     zero = train(ts, tmp_path / "z", _cfg(iters=0, init=str(base)), progress=False)  # 0 steps: the base's weights
     for k, v in load_checkpoint(base)["generator"].items():
         torch.testing.assert_close(load_checkpoint(zero)["generator"][k], v, rtol=0, atol=0)
+
+
+def test_label_classifier_learns_the_pairs_and_its_loss_points_to_the_right_label():
+    from training.gan.aux_classifier import fit_label_classifier, label_loss
+    from training.gan.models import ModelConfig
+
+    torch.set_num_threads(1)
+    ts = synthetic_transitions(num_labels=4, subjects=3, per_pair=2)
+    prep = prepare(ts)
+    cfg = ModelConfig(num_labels=len(ts.labels))
+    clf, acc = fit_label_classifier(prep.v, prep.a, prep.start, prep.end, cfg, seed=0, steps=300)
+    assert acc > 0.9  # chance is 1/16
+    assert not any(p.requires_grad for p in clf.parameters())  # frozen for the GAN
+    again, acc2 = fit_label_classifier(prep.v, prep.a, prep.start, prep.end, cfg, seed=0, steps=300)
+    assert acc2 == acc  # deterministic from the seed
+    right = float(label_loss(clf, prep.v, prep.a, prep.start, prep.end))
+    wrong = float(label_loss(clf, prep.v, prep.a, prep.start, (prep.end + 1) % len(ts.labels)))
+    assert right < 0.5 < wrong
+
+
+@pytest.mark.slow
+def test_the_label_term_is_trained_saved_and_kept_on_resume(tmp_path):
+    torch.set_num_threads(1)
+    ts = synthetic_transitions(num_labels=3, subjects=2, per_pair=2)
+    cfg = _cfg(iters=4, ckpt_every=2, alpha_cls=1.0, cls_steps=50, rec_samples=2)
+    ck = load_checkpoint(train(ts, tmp_path / "a", cfg, progress=False))
+    assert ck["label_classifier"] is not None and 0 <= ck["label_classifier_train_accuracy"] <= 1
+    assert all("cls" in h for h in ck["history"])
+    half = _cfg(iters=2, ckpt_every=2, alpha_cls=1.0, cls_steps=50, rec_samples=2)
+    train(ts, tmp_path / "b", half, progress=False)
+    resumed = load_checkpoint(train(ts, tmp_path / "b", cfg, resume=True, progress=False))
+    for k, v in ck["label_classifier"].items():
+        torch.testing.assert_close(resumed["label_classifier"][k], v, rtol=0, atol=0)
+    off = load_checkpoint(train(ts, tmp_path / "c", _cfg(iters=1), progress=False))
+    assert off["label_classifier"] is None and "cls" not in off["history"][-1]

@@ -170,7 +170,7 @@ def evaluate_rig(data: EvalData, gens: dict[str, GeneratorFn], samples: int = SA
 def checkpoint_info(checkpoint: Path) -> dict:
     """What the report says about a training run (and the run it was fine-tuned from, ``init``)."""
     ck = load_checkpoint(checkpoint)
-    keys = ("lr", "batch", "n_critic", "gp_weight", "alpha_adv", "alpha_rec", "alpha_div", "rec_samples", "init")
+    keys = ("lr", "batch", "n_critic", "gp_weight", "alpha_adv", "alpha_rec", "alpha_div", "rec_samples", "alpha_cls", "init")
     info = {"train_command": ck.get("train_command"), "train_iterations": ck.get("iteration"),
             "train_config": {k: ck["config"][k] for k in keys if k in ck["config"]},
             "train_cpu_wall_s": ck.get("wall_time_s")}
@@ -322,15 +322,16 @@ def render_docs(results: dict, md: Path, json_path: Path, command: str, quick: b
     candidate where their JSON files exist beside ``json_path``."""
     extra = {}
     for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json"),
-                      ("diagnosis", "gan_diagnosis_detail.json"), ("candidate", "gan_candidate_detail.json")):
+                      ("diagnosis", "gan_diagnosis_detail.json"), ("candidate", "gan_candidate_detail.json"),
+                      ("ceilings", "gan_ceilings.json")):
         f = json_path.with_name(name)
         if f.is_file() and not quick and f != json_path and f != json_path.with_name(json_path.stem + "_detail.json"):
             extra[key] = json.loads(f.read_text())
-            if key in ("diagnosis", "candidate"):
+            if key in ("diagnosis", "candidate", "ceilings"):
                 extra[key]["_json"] = f"docs/results/{name.replace('_detail', '')}"
     if not quick:
         extra["sweeps_v3"] = {f"docs/results/{f.name}": json.loads(f.read_text())
-                              for f in sorted(json_path.parent.glob("gan_sweep_v3_*.json"))}
+                              for f in sorted(json_path.parent.glob("gan_sweep_v[0-9]*_*.json"))}
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(render(results, command, quick, **extra))
 

@@ -7,10 +7,15 @@ indices into the label set; the condition is the pair (start, end), one-hot each
 * :class:`Generator` ``(z (B, 128), start, end) -> (tangent (B, 29, 204), log_amplitude_std (B,))``:
   FC -> (C, 8) -> two linear up-samplings (x2) in time, each followed by a 1D convolution -> a per-sample
   linear decoder to the 204 coordinates, cropped to 29 samples, projected onto the tangent space at ``p``. The amplitude (curve
-  length) head is an MLP on (z, labels) giving the *standardised* log-amplitude ``(log L - mu) / sigma``.
+  length) head is an MLP on (z, labels) giving the *standardised* log-amplitude ``(log L - mu) / sigma``;
+  with ``amp_from_motion`` it also sees the motion branch's features (time-averaged), so that the curve
+  length agrees with the motion it scales (a transition's end is ``start + amplitude x`` the unit motion's
+  integral: an amplitude drawn apart from the motion lands the end off the target apex, issue 14).
 * :class:`Critic` ``(tangent (B, 29, 204), log_amplitude_std (B,), start, end) -> score (B,)``: the
   labels are added to a per-sample linear encoding of the coordinates, strided 1D convolutions -> FC with the labels and the
-  amplitude -> one score. No normalisation layers (WGAN-GP penalises per-sample gradients).
+  amplitude -> one score. No normalisation layers (WGAN-GP penalises per-sample gradients). With
+  ``critic_sees_end`` the FC also gets the motion's end move ``x_T - x_0`` (:func:`end_displacement`, the
+  SRVF integrated with its amplitude), so a sample whose end misses its label's apex is easy to tell apart.
 * :class:`ExportGenerator` wraps a generator for ONNX: ``(z, start, end) -> (srvf (B, 29, 68, 3) unit,
   amplitude (B,))`` with ``exp_p`` and the amplitude statistics inside the graph (``p`` a buffer).
 No data-dependent control flow anywhere, so everything traces to ONNX.
@@ -43,6 +48,8 @@ class ModelConfig:
     critic_channels: int = 64
     critic_hidden: int = 128
     amp_hidden: int = 64
+    amp_from_motion: bool = False  # the amplitude head also sees the motion features (False: the first models)
+    critic_sees_end: bool = False  # the critic also sees the end move x_T - x_0 (False: the first models)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,7 +73,8 @@ class Generator(nn.Module):
         self.conv1 = nn.Conv1d(c + 2 * L, c, 3, padding=1)
         self.conv2 = nn.Conv1d(c, c, 3, padding=1)
         self.out = nn.Linear(c, DIM)  # per-sample linear decoder to the 204 coordinates
-        self.amp = nn.Sequential(nn.Linear(cfg.noise_dim + 2 * L, cfg.amp_hidden), nn.LeakyReLU(0.2),
+        amp_in = cfg.noise_dim + 2 * L + (c if cfg.amp_from_motion else 0)
+        self.amp = nn.Sequential(nn.Linear(amp_in, cfg.amp_hidden), nn.LeakyReLU(0.2),
                                  nn.Linear(cfg.amp_hidden, 1))
         nn.init.normal_(self.out.weight, std=0.01)
         nn.init.zeros_(self.out.bias)
@@ -82,7 +90,42 @@ class Generator(nn.Module):
         h = F.leaky_relu(self.conv2(h), 0.2)
         v = self.out(h[:, :, :SAMPLES].transpose(1, 2))  # (B, 29, 204)
         v = st.to_tangent(self.p, v, dims=2)
+        if self.cfg.amp_from_motion:
+            x = torch.cat([x, h.mean(dim=2)], dim=1)
         return v, self.amp(x)[:, 0]
+
+
+def adapt_generator_state(state: dict, generator: Generator) -> dict:
+    """A generator state dict made loadable into ``generator``: an amplitude head trained without the motion
+    features gets zero weights for them (the same function until training moves them)."""
+    out = dict(state)
+    want = generator.state_dict()["amp.0.weight"]
+    have = out["amp.0.weight"]
+    if have.shape != want.shape and have.shape[0] == want.shape[0] and have.shape[1] < want.shape[1]:
+        out["amp.0.weight"] = torch.cat([have, have.new_zeros(want.shape[0], want.shape[1] - have.shape[1])], dim=1)
+    return out
+
+
+def end_displacement(p: torch.Tensor, v: torch.Tensor, log_amp_std: torch.Tensor, log_mean: torch.Tensor,
+                     log_std: torch.Tensor) -> torch.Tensor:
+    """The move ``x_T - x_0`` ``(B, 204)`` (normalised units) of motions given as tangent vectors ``v`` (B, 29, 204)
+    at ``p`` and standardised log-amplitudes: ``L * mean_i |u_i| u_i`` with ``u = exp_p(v)``, the rectangle rule
+    of ``facemotion_runtime.srvf.curve_from_srvf``."""
+    u = st.exp_map(p, v, dims=2)
+    amp = torch.exp(log_amp_std * log_std + log_mean)
+    speed = torch.sqrt((u * u).sum(-1, keepdim=True) + 1e-30)
+    return amp[:, None] * (speed * u).mean(dim=1)
+
+
+def adapt_critic_state(state: dict, critic: Critic) -> dict:
+    """A critic state dict made loadable into ``critic``: parts it lacks (the end features of
+    ``critic_sees_end``) keep ``critic``'s own values, and the FC's new inputs start with zero weights."""
+    own = critic.state_dict()
+    out = {k: state.get(k, v) for k, v in own.items()}
+    have, want = out["fc.0.weight"], own["fc.0.weight"]
+    if have.shape != want.shape and have.shape[0] == want.shape[0] and have.shape[1] < want.shape[1]:
+        out["fc.0.weight"] = torch.cat([have, have.new_zeros(want.shape[0], want.shape[1] - have.shape[1])], dim=1)
+    return out
 
 
 class Critic(nn.Module):
@@ -92,12 +135,23 @@ class Critic(nn.Module):
         super().__init__()
         self.cfg = cfg
         c, L = cfg.critic_channels, cfg.num_labels
+        end = 0
+        if cfg.critic_sees_end:  # the reference point and amplitude statistics: set_reference()
+            end = cfg.critic_features
+            self.register_buffer("p", torch.zeros(SAMPLES, DIM))
+            self.register_buffer("end_stats", torch.tensor([0.0, 1.0, 1.0]))  # log mean, log std, move RMS
+            self.end_features = nn.Linear(DIM, end)
         self.features = nn.Linear(DIM, cfg.critic_features)  # per-sample linear encoder
         self.label_features = nn.Linear(2 * L, cfg.critic_features, bias=False)
         self.conv1 = nn.Conv1d(cfg.critic_features, c, 4, stride=2, padding=1)  # 29 -> 14
         self.conv2 = nn.Conv1d(c, c, 4, stride=2, padding=1)  # 14 -> 7
-        self.fc = nn.Sequential(nn.Linear(c * 7 + 2 * L + 1, cfg.critic_hidden), nn.LeakyReLU(0.2),
+        self.fc = nn.Sequential(nn.Linear(c * 7 + 2 * L + 1 + end, cfg.critic_hidden), nn.LeakyReLU(0.2),
                                 nn.Linear(cfg.critic_hidden, 1))
+
+    def set_reference(self, p: torch.Tensor, log_mean: float, log_std: float, move_rms: float) -> None:
+        """What :func:`end_displacement` needs (``critic_sees_end``): ``p`` and the amplitude statistics."""
+        self.p.copy_(p.reshape(SAMPLES, DIM))
+        self.end_stats.copy_(torch.tensor([log_mean, log_std, max(move_rms, 1e-12)]))
 
     def forward(self, v: torch.Tensor, log_amp: torch.Tensor, start: torch.Tensor,
                 end: torch.Tensor) -> torch.Tensor:
@@ -108,6 +162,9 @@ class Critic(nn.Module):
         h = F.leaky_relu(self.conv1(h), 0.2)
         h = F.leaky_relu(self.conv2(h), 0.2)
         h = torch.cat([h.flatten(1), c, log_amp[:, None]], dim=1)
+        if self.cfg.critic_sees_end:
+            move = end_displacement(self.p, v, log_amp, self.end_stats[0], self.end_stats[1]) / self.end_stats[2]
+            h = torch.cat([h, F.leaky_relu(self.end_features(move), 0.2)], dim=1)
         return self.fc(h)[:, 0]
 
 
@@ -126,3 +183,29 @@ class ExportGenerator(nn.Module):
         q = st.normalise_point(q, dims=2)  # exactly unit in float32
         amplitude = torch.exp(a * self.log_amp_std + self.log_amp_mean)
         return q.reshape(-1, SAMPLES, LANDMARKS, 3), amplitude
+
+
+class LabelClassifier(nn.Module):
+    """Tangent vector + standardised log-amplitude -> logits ``(B, 2, L)`` of the start and the end label.
+
+    The auxiliary classifier of an AC-GAN (Odena et al. 2017), kept apart from the critic so that the
+    gradient penalty stays on the Wasserstein score alone: trained on the real training motions, then
+    frozen; the generator is rewarded when its samples are recognised as their label pair
+    (:func:`training.gan.aux_classifier.label_loss`). The body is the critic's, without the labels.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        c, L = cfg.critic_channels, cfg.num_labels
+        self.features = nn.Linear(DIM, cfg.critic_features)
+        self.conv1 = nn.Conv1d(cfg.critic_features, c, 4, stride=2, padding=1)  # 29 -> 14
+        self.conv2 = nn.Conv1d(c, c, 4, stride=2, padding=1)  # 14 -> 7
+        self.fc = nn.Sequential(nn.Linear(c * 7 + 1, cfg.critic_hidden), nn.LeakyReLU(0.2),
+                                nn.Linear(cfg.critic_hidden, 2 * L))
+
+    def forward(self, v: torch.Tensor, log_amp: torch.Tensor) -> torch.Tensor:
+        h = F.leaky_relu(self.features(v * (DIM**0.5)), 0.2).transpose(1, 2)
+        h = F.leaky_relu(self.conv1(h), 0.2)
+        h = F.leaky_relu(self.conv2(h), 0.2)
+        return self.fc(torch.cat([h.flatten(1), log_amp[:, None]], dim=1)).reshape(-1, 2, self.cfg.num_labels)

@@ -31,7 +31,8 @@ _METHOD = """\
   L1 of each real sample to the *nearest* of m generated samples of its pair (`losses.nearest_reconstruction_loss`,
   IMLE-style: for every real motion some noise has to land near it, so the samples spread over the real
   ones), and `--alpha-div w` adds MSGAN's mode-seeking term `w / ratio` (`losses.mode_seeking_ratio`, sample
-  distance per noise distance). `--alpha-rec` sets the L1 weight, `--init CKPT` fine-tunes a checkpoint.
+  distance per noise distance); `--alpha-cls w` adds the cross-entropy of an auxiliary label classifier
+  trained on the real motions and frozen (`aux_classifier.py`, AC-GAN style; measured without effect, below). `--alpha-rec` sets the L1 weight, `--init CKPT` fine-tunes a checkpoint.
   Adam betas (0.5, 0.9). The paper's lr 1e-4 and batch
   128 are the `TrainConfig` defaults; the runs below say what they used (on this shared 2-core CPU a 15-minute
   run only reaches a few hundred iterations, so they use lr 5e-4 and batch 64 to get more, faster, steps).
@@ -208,7 +209,8 @@ specificity in these short runs."""
 
 
 def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None,
-           diagnosis: dict | None = None, sweeps_v3: dict | None = None, candidate: dict | None = None) -> str:
+           diagnosis: dict | None = None, sweeps_v3: dict | None = None, candidate: dict | None = None,
+           ceilings: dict | None = None) -> str:
     """docs/gan.md; ``diagnosis`` / ``candidate``: detail records of further evaluations (their JSON file's
     name under ``"_json"``), ``sweeps_v3``: the v3 sweep JSON per file name (:mod:`training.gan.report_diagnosis`)."""
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
@@ -297,6 +299,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
             name = img.split("/")[-1]
             lines.append(f"![{name}]({img.removeprefix('docs/')})")
         lines.append("")
+    if ceilings:
+        lines += rd.ceilings_section(ceilings, ceilings["_json"])
     lines += _sweep(sweep) + rd.sweep_section(sweeps_v3 or {}) + [_METHOD, _API, _METRICS, "## Reproduce", "",
               "```", "python -m training.gan.evaluate --rigs ours,ict   # trains <cache>/gan/<rig>/final.pt if missing",
               "python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out <cache>/gan/<rig> "

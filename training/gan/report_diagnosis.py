@@ -133,7 +133,7 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
     """The v3 one-change runs per rig (``python -m training.gan.sweep --anchor-apex --ladder ...``)."""
     if not sweeps:
         return []
-    out = ["## Closer to all goals at once: the v3 one-change runs (`python -m training.gan.sweep`)", ""]
+    out = ["## Closer to all goals at once: the one-change runs (`python -m training.gan.sweep`, v3 and v4)", ""]
     for path, s in sorted(sweeps.items()):
         out += [f"**{s['rig']}** (`{path}`, written by `{s.get('command', 'python -m training.gan.sweep')}`): every run fine-tunes `{s['base']}` (the paper's loss, `base`) with one "
                 f"setting changed, scored after each of {s.get('ladder', [s['iters']])} iterations (one run, resumed); "
@@ -151,7 +151,10 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
                        + " | ".join(_f(r.get(k), 3) for k in _SWEEP_KEYS) + f" | {', '.join(met(r)) or '-'} | "
                        f"{_f(r['train_wall_s'], 0)} |")
         out.append("")
-    return out + _SWEEP_READING.splitlines() + [""]
+    out += _SWEEP_READING.splitlines() + [""]
+    if any("_v4_" in path for path in sweeps):
+        out += _SWEEP_V4_READING.splitlines() + [""]
+    return out
 
 
 _SWEEP_READING = """\
@@ -168,6 +171,55 @@ On ours `nearest8_rec20@300` is the one run that meets diversity and both compos
 five at this sample count, the shipped and v2 generators two each). On ict the runs with diversity >= 0.7 (v2,
 `nearest8`) read `composed_ratio_10` 1.09-1.12 here (v2 1.107 in the full evaluation) and all lose accuracy
 against the shipped generator, whose 200-tree accuracy meets 95 %: no ict run beats both."""
+
+
+_SWEEP_V4_READING = """\
+v4 (`alpha_cls`, `training/gan/aux_classifier.py`): an auxiliary label classifier (the critic's body, trained on
+the real training motions and frozen, AC-GAN style) whose cross-entropy the generator also minimises. It
+changes nothing: the classifier already reads the generated samples as their pair (its cross-entropy is
+0.002-0.009 in every run's log), while the evaluation's random forest misreads 20-30 % of them, so the term
+has no gradient to give. Accuracy and diversity land where `nearest8` alone lands, on the same trade-off."""
+
+
+def ceilings_section(ceil: dict, name: str) -> list[str]:
+    """What a perfect generator can score, and what truncation / end clipping trade (``training.gan.ceilings``)."""
+    rigs = ceil.get("rigs", {})
+    if not rigs:
+        return []
+    out = ["## What limits diversity and accuracy together (`python -m training.gan.ceilings`)", "",
+           f"Numbers: `{name}`, written by `{ceil['command']}` (200-tree classifier, the evaluation's pairs). "
+           "**Perfect generator**: the real transitions replayed as the runtime plays a generated motion, from the "
+           "start label's prototype; `beta` is the share of each subject's start offset that stays at the end "
+           "(1: the runtime's convention, a move `x_T - x_0` played from the prototype; 0: each subject's own end "
+           "apex kept).", "",
+           "| rig | beta | classification (goal >= 0.95) | diversity_ratio (goal >= 0.7) |", "|---|---|---|---|"]
+    for rig, r in rigs.items():
+        for beta, v in r["perfect_generator_beta"].items():
+            out.append(f"| {rig} | {beta} | {_f(v['classification'], 3)} | {_f(v['diversity_ratio'], 3)} |")
+    out.append("")
+    gens = [(rig, r["generator"]) for rig, r in rigs.items() if "generator" in r]
+    if gens:
+        out += ["**A trained generator, traded**: its noise scaled by `psi` (truncation), or each transition's end "
+                "pulled into the `q`-quantile ball of the real ends of its end label (end clipping).", "",
+                "| rig | checkpoint | change | classification | diversity_ratio |", "|---|---|---|---|---|"]
+        for rig, g in gens:
+            for key, label in (("truncation_psi", "psi"), ("end_clip_quantile", "q")):
+                for x, v in g[key].items():
+                    out.append(f"| {rig} | `{g['checkpoint']}` | {label} = {x} | {_f(v['classification'], 3)} | "
+                               f"{_f(v['diversity_ratio'], 3)} |")
+        out.append("")
+    out += _CEILINGS_READING.splitlines() + [""]
+    return out
+
+
+_CEILINGS_READING = """\
+Reading: under the runtime's convention (`beta` 1) a generator that reproduced the real moves exactly would
+score just above the accuracy goal on ours and comfortably on ict, with diversity well above 0.7: both goals
+can be met together, but on ours with almost no margin. Keeping each subject's own end apex (`beta` 0) would
+lift the accuracy ceiling and drop the diversity ceiling below 0.7 on both rigs: part of the real diversity is
+the spread of the subjects' starts, which no generator that starts on the prototype has. The trained generators
+sit well inside these ceilings: truncation and end clipping only move them along the trade-off (every step that
+gains accuracy loses diversity), so the gap is the generator's fidelity, not the composition or the sampling."""
 
 
 def goals_section(detail: dict, name: str, title: str) -> list[str]:

@@ -5,7 +5,8 @@
 Each variant starts from the same ``--base`` checkpoint (trained on the rig's training subjects), trains
 ``--iters`` more iterations with one setting changed (``alpha_rec``: the L1 reconstruction weight that pulls
 samples to the pair's mean; ``alpha_div``: a mode-seeking term that makes the generator use its noise;
-``rec_samples``: the L1 against the nearest of several samples instead of one;
+``rec_samples``: the L1 against the nearest of several samples instead of one; ``alpha_cls``: an auxiliary
+label classifier's cross-entropy, so that diverse samples still read as their pair;
 the control continues unchanged: training length), then is scored through the runtime composition on the
 held-out subjects (:func:`training.gan.evaluate.evaluate_rig`, torch path, fewer samples). The base itself
 is scored too (composed errors without the apex anchor, ``anchor_apex=False``). Writes ``docs/results/gan_sweep.json`` (numbers from this script only).
@@ -38,6 +39,19 @@ VARIANTS = {
     # issue 14, v3: between the paper's loss (rec_samples 1) and the v2 runs (rec_samples 8, 1000 iterations)
     "nearest2": {"rec_samples": 2},
     "nearest8_rec20": {"rec_samples": 8, "alpha_rec": 20.0},  # nearest8 with the L1 weight doubled
+    # issue 14, v4: the auxiliary label classifier's cross-entropy (training.gan.aux_classifier) on top
+    "nearest8_cls1": {"rec_samples": 8, "alpha_cls": 1.0},
+    "nearest8_cls3": {"rec_samples": 8, "alpha_cls": 3.0},
+    "nearest8_rec20_cls1": {"rec_samples": 8, "alpha_rec": 20.0, "alpha_cls": 1.0},
+    # issue 14, v5: the amplitude head sees the motion features (an end off its apex is an amplitude off its motion)
+    "nearest8_amp": {"rec_samples": 8, "amp_from_motion": True},
+    "nearest8_rec20_amp": {"rec_samples": 8, "alpha_rec": 20.0, "amp_from_motion": True},
+    "nearest4_amp": {"rec_samples": 4, "amp_from_motion": True},
+    # v6: the critic sees the end move, so ends off the label's apex are judged directly
+    "nearest8_end": {"rec_samples": 8, "critic_sees_end": True},
+    "nearest8_end_amp": {"rec_samples": 8, "critic_sees_end": True, "amp_from_motion": True},
+    # v7 (from the v2 runs): the same loss at a fifth of the learning rate, longer (training length)
+    "nearest8_slow": {"rec_samples": 8, "lr": 1e-4},
 }
 
 
@@ -114,7 +128,7 @@ def main(argv: list[str] | None = None) -> None:
         cfg = TrainConfig(iters=ladder[0], batch=base["batch"], lr=base["lr"], seed=1,
                           alpha_rec=base["alpha_rec"], ckpt_every=10**9, init=str(args.base))
         for k, v in change.items():
-            setattr(cfg, k, v)
+            setattr(cfg.model if hasattr(cfg.model, k) else cfg, k, v)
         wall = 0.0
         for i, iters in enumerate(ladder):
             key = f"{name}@{iters}" if args.ladder else name

@@ -38,8 +38,20 @@ from training import distributed
 from training.data.transitions import Transitions
 
 from . import sphere_torch as st
+from .aux_classifier import fit_label_classifier, label_loss
 from .losses import critic_loss, generator_loss
-from .models import DIM, SAMPLES, Critic, ExportGenerator, Generator, ModelConfig
+from .models import (
+    DIM,
+    SAMPLES,
+    Critic,
+    ExportGenerator,
+    Generator,
+    LabelClassifier,
+    ModelConfig,
+    adapt_critic_state,
+    adapt_generator_state,
+    end_displacement,
+)
 
 
 @dataclass
@@ -55,6 +67,8 @@ class TrainConfig:
     alpha_rec: float = 10.0
     alpha_div: float = 0.0  # mode-seeking weight (0: the paper's loss)
     rec_samples: int = 1  # >1: L_r against the nearest of this many samples per real one (1: the paper's L1)
+    alpha_cls: float = 0.0  # weight of the auxiliary label classifier's cross-entropy (0: the paper's loss)
+    cls_steps: int = 600  # training steps of that classifier (on the real motions, before the GAN)
     init: str | None = None  # fine-tune: start the networks from this checkpoint (a fresh run only)
     log_every: int = 50
     ckpt_every: int = 500
@@ -106,10 +120,15 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
     torch.manual_seed(cfg.seed)
     G = Generator(cfg.model, torch.from_numpy(prep.p).float())
     D = Critic(cfg.model)
+    if cfg.model.critic_sees_end:
+        with torch.no_grad():
+            mu, sd = torch.tensor(prep.log_amp_mean), torch.tensor(prep.log_amp_std)
+            moves = end_displacement(G.p, prep.v, prep.a, mu, sd)
+        D.set_reference(G.p, prep.log_amp_mean, prep.log_amp_std, float(moves.pow(2).mean().sqrt()))
     opt_g = torch.optim.Adam(G.parameters(), lr=cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(D.parameters(), lr=cfg.lr, betas=cfg.betas)
     rng = torch.Generator().manual_seed(cfg.seed * 1000 + rank + 1)
-    start_iter, history, wall0, previous = 0, [], 0.0, None
+    start_iter, history, wall0, previous, ck = 0, [], 0.0, None, None
     if resume and (out / "last.pt").is_file():
         ck = torch.load(out / "last.pt", weights_only=False)
         previous = ck.get("train_command")
@@ -121,9 +140,19 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
         start_iter, history, wall0 = ck["iteration"], ck["history"], ck["wall_time_s"]
     elif cfg.init:
         ck = load_checkpoint(cfg.init)
-        G.load_state_dict(ck["generator"])
-        D.load_state_dict(ck["critic"])
+        G.load_state_dict(adapt_generator_state(ck["generator"], G))
+        D.load_state_dict(adapt_critic_state(ck["critic"], D))
         previous = f"init from {cfg.init} ({ck.get('iteration')} iterations of: {ck.get('train_command')})"
+    clf, clf_acc = None, None
+    if cfg.alpha_cls > 0:  # the auxiliary label classifier: from the checkpoint resumed, else trained on the real motions
+        if ck is not None and ck.get("label_classifier") is not None and resume:
+            clf = LabelClassifier(cfg.model)
+            clf.load_state_dict(ck["label_classifier"])
+            clf.eval().requires_grad_(False)
+            clf_acc = ck.get("label_classifier_train_accuracy")
+        else:
+            clf, clf_acc = fit_label_classifier(prep.v, prep.a, prep.start, prep.end, cfg.model, cfg.seed,
+                                                cfg.cls_steps)
     bl = cfg.batch // world
     M = len(prep.v)
     p32 = G.p
@@ -144,7 +173,9 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
                                 "min": float(data.amplitude.min()), "max": float(data.amplitude.max())},
             "neutral_scale_mm": data.neutral_scale_mm,
             "train_command": (f"{previous} ; then: " if previous else "") + (command or "library call"),
-            "data_source": source, "num_train": M, "world_size": world}
+            "data_source": source, "num_train": M, "world_size": world,
+            "label_classifier": None if clf is None else clf.state_dict(),
+            "label_classifier_train_accuracy": clf_acc}
 
     def save(name: str, it: int, wall: float) -> None:
         rngs = distributed.gather(rng.get_state(), world)
@@ -181,6 +212,11 @@ def train(data: Transitions | str | os.PathLike, out: str | os.PathLike, cfg: Tr
             fv2, fa2, z2 = fake(s, e, with_noise=True)
             second = (fv2, fa2, z1, z2)
         loss_g, logs_g = generator_loss(D, fv, fa, rv, ra, s, e, cfg.alpha_adv, cfg.alpha_rec, cfg.alpha_div, second)
+        if clf is not None:  # every generated sample should still read as its label pair
+            m = len(fv) if fv.dim() == 4 else 1
+            cls = label_loss(clf, fv.reshape(-1, SAMPLES, DIM), fa.reshape(-1), s.repeat(m), e.repeat(m))
+            loss_g = loss_g + cfg.alpha_cls * cls
+            logs_g["cls"] = float(cls.detach())
         opt_g.zero_grad(set_to_none=True)
         loss_g.backward()
         distributed.average_gradients(G, world)
@@ -240,6 +276,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="mode-seeking weight (0: off, the paper's loss)")
     ap.add_argument("--rec-samples", type=int, default=TrainConfig.rec_samples,
                     help="L1 against the nearest of this many generated samples per real one (1: the paper's)")
+    ap.add_argument("--alpha-cls", type=float, default=TrainConfig.alpha_cls,
+                    help="weight of an auxiliary label classifier's cross-entropy on the generated samples (0: off)")
+    ap.add_argument("--amp-from-motion", action="store_true",
+                    help="the amplitude head also sees the motion features (a fine-tune from an older checkpoint "
+                         "starts it with zero weights on them)")
+    ap.add_argument("--critic-sees-end", action="store_true",
+                    help="the critic also sees each motion's end move x_T - x_0 (its new weights start at zero "
+                         "in a fine-tune from an older checkpoint)")
     ap.add_argument("--init", default=None, help="fine-tune: start the networks from this checkpoint")
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
@@ -249,7 +293,10 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, n_critic=args.n_critic, lr=args.lr,
                       ckpt_every=args.ckpt_every, max_minutes=args.max_minutes, alpha_rec=args.alpha_rec,
-                      alpha_div=args.alpha_div, rec_samples=args.rec_samples, init=args.init)
+                      alpha_div=args.alpha_div, rec_samples=args.rec_samples, alpha_cls=args.alpha_cls,
+                      init=args.init)
+    cfg.model.amp_from_motion = args.amp_from_motion
+    cfg.model.critic_sees_end = args.critic_sees_end
     command = "python -m training.gan.train " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
         path = train(args.transitions, args.out, cfg, resume=args.resume, command=command)
