@@ -43,6 +43,17 @@ def threads_section(r: dict) -> list[str]:
             cells = [f"{_f(rows[str(t)]['median_ms'])} ({_f(rows[str(t)]['cpu_ms'])})" if str(t) in rows else "n/a"
                      for t in range(1, cpus + 1)]
             L.append(f"| {face} | {g} | " + " | ".join(cells) + " |")
+    by_face = r.get("back_to_back_by_face") or {}
+    if by_face:
+        L += ["", "The same, back-to-back (no pause before a call: a stream, a batch, a busy server), each face's "
+              "reported graph, the faster of two interleaved rounds of fresh processes; the `*_back_to_back` goals "
+              "read these:", "",
+              "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
+              "|---|---|" + "---|" * cpus]
+        for face, rows in by_face.items():
+            cells = [f"{_f(rows[str(t)]['median_ms'])} ({_f(rows[str(t)]['cpu_ms'])})" if str(t) in rows else "n/a"
+                     for t in range(1, cpus + 1)]
+            L.append(f"| {face} | {rows['graph']} | " + " | ".join(cells) + " |")
     sp = r["threads_speedup_by_graph"]
     b2b, ie = r.get("back_to_back") or {}, r.get("idle_effect") or {}
     tt = ie.get("two_threads") or {}

@@ -33,6 +33,8 @@ from .peers import decode_peers, torch_compile
 from .sgemm_peak import sgemm_gflops
 
 GOALS = {"transition_ms_1_thread": 15.0, "transition_ms_default": 10.0, "ict_transition_ms_1_thread": 50.0,
+         "transition_ms_1_thread_back_to_back": 15.0, "transition_ms_default_back_to_back": 10.0,
+         "ict_transition_ms_1_thread_back_to_back": 50.0,
          "threads_speedup": 1.5, "threads_speedup_after_idle": 1.5,
          "no_thread_count_slower_than_1": 1.0, "no_thread_count_slower_after_idle": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
          "peak_rss_stream_3000_mb": 200.0, "wheel_mb": 20.0, "rss_growth_mb_stream": 10.0}
@@ -51,6 +53,16 @@ def _goals(r: dict) -> dict:
     check("transition_ms_default", d, None if d is None else d <= GOALS["transition_ms_default"])
     if "ict" in by_face:
         check("ict_transition_ms_1_thread", by_face["ict"]["1"], by_face["ict"]["1"] <= GOALS["ict_transition_ms_1_thread"])
+    # the same faces and graphs back-to-back (calls in a stream: no idle pause for the host to park a vCPU in)
+    if "back_to_back_1" in proc:
+        v = proc["back_to_back_1"]
+        check("transition_ms_1_thread_back_to_back", v, v <= GOALS["transition_ms_1_thread_back_to_back"])
+        v = proc.get("back_to_back_default")
+        check("transition_ms_default_back_to_back", v,
+              None if v is None else v <= GOALS["transition_ms_default_back_to_back"])
+    if "back_to_back_1" in by_face.get("ict", {}):
+        v = by_face["ict"]["back_to_back_1"]
+        check("ict_transition_ms_1_thread_back_to_back", v, v <= GOALS["ict_transition_ms_1_thread_back_to_back"])
     sp = r["threads_speedup"]
     check("threads_speedup", sp, sp >= GOALS["threads_speedup"])
     worst = r["threads_speedup_worst"]  # the slowest thread count 1..CPUs against 1 thread (1.0: none slower)
@@ -97,7 +109,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
 
     cpus = default_threads()
     counts = [1] if quick else list(range(1, cpus + 1))
-    out: dict = {"isolated": {}, "peers": {}, "floors": {}, "default_threads": cpus,
+    out: dict = {"isolated": {}, "peers": {}, "floors": {}, "default_threads": cpus, "back_to_back_by_face": {},
                  "default_decoder_kind": default_kind(main.models_dir)}
     seen: dict = {}
     for role, st in roles.items():
@@ -115,6 +127,10 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
         out["isolated"][name] = isolated_transitions(bundles, counts, reps, legacy=st.models_dir if st is main else None)
         if st is main:  # the shipped bundle also back-to-back (the threads goal, beside the after-idle rows)
             out["back_to_back"] = back_to_back(st.models_dir, counts, reps)
+        # each face's reported graph (see by_face below) back-to-back too, beside its after-idle rows
+        chosen = "fused_small" if small else ("fused" if fused and st is not main else "shipped")
+        out["back_to_back_by_face"][name] = {"graph": chosen, **(out["back_to_back"] if chosen == "shipped" and st is main
+                                                                 else back_to_back(bundles[chosen], counts, reps))}
         if st is main and decoder_kinds(st.models_dir):  # a bundle with several decoder kinds: each one's time
             out["decoder_kinds"] = kind_transitions(st.models_dir, sorted({1, cpus}), reps)
         _stage(f"decode peers: {name}", t_start)
@@ -159,6 +175,10 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
 
         by_face[role] = {"face": st.face.name, "vertices": st.face.num_vertices, **row(g), "fastest_graph": best,
                          "fastest_1": iso[best]["1"]["median_ms"]}
+        b2b = out["back_to_back_by_face"].get(st.face.name, {})
+        if b2b.get("graph") == g:
+            by_face[role] |= {"back_to_back_1": b2b["1"]["median_ms"],
+                              "back_to_back_default": b2b[str(cpus)]["median_ms"] if str(cpus) in b2b else None}
         if g == "fused_small":
             by_face[role] |= {"channels": list(SMALL_CHANNELS), "accuracy": SMALL_ACCURACY, "full_size": row("fused")}
     out["transition_ms_by_face"] = by_face

@@ -288,3 +288,15 @@ def test_writer_as_context_manager_commits_or_leaves_nothing(tmp_path):
             w.add(seq)
         assert sorted(os.listdir(tmp_path / "x" / "y")) == [name]
         (tmp_path / "x").rename(tmp_path / f"done-{name}")
+
+
+def test_small_results_skip_the_memory_check_and_large_ones_do_not(monkeypatch):
+    from facemotion_runtime import limits
+
+    reads = []
+    monkeypatch.setattr(limits, "available_memory", lambda: reads.append(1) or 1 << 20)
+    limits.check_memory(limits.UNCHECKED_BYTES - 1, "a short transition", "-")  # not read, not refused
+    assert reads == []
+    with pytest.raises(InputError, match="more than the 0.0 GiB available"):
+        limits.check_memory(limits.UNCHECKED_BYTES, "a long sequence", "stream it")
+    assert reads == [1]

@@ -159,11 +159,9 @@ def transition(gen: GeneratorFn, neutral: np.ndarray, a: str | int, b: str | int
 
 def frame_labels(names: Seq[str], frames: int = FRAMES) -> list[str]:
     """A label per frame of a composed track: a transition's first half is its start label, the rest its end."""
-    half = (frames - 1) / 2
-    out = [names[0]]
-    for a, b in zip(names[:-1], names[1:]):
-        out += [a if t < half else b for t in range(1, frames)]
-    return out
+    second = np.arange(1, frames) >= (frames - 1) / 2  # frames 1 .. frames-1 of a transition: its end label?
+    index = np.arange(len(names) - 1)[:, None] + second[None, :]
+    return [names[0]] + np.asarray(list(names), dtype=object)[index.ravel()].tolist()
 
 
 def _blend(m: Motion, starts: np.ndarray, taus: np.ndarray, frames: int, neutral: np.ndarray) -> np.ndarray:

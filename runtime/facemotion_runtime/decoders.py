@@ -151,6 +151,8 @@ class Decoder:
         """(frames ``base + dense`` (T, N, 3) float32, ARKit weights or None): :meth:`decode_frames` played
         on the neutral ``base`` (N, 3)."""
         dense, weights = self.decode_frames(landmark_displacement, chunk)
+        if dense.dtype == np.float32 and dense.base is None and dense.flags.writeable and dense.flags.c_contiguous:
+            return np.add(dense, np.asarray(base, np.float32), out=dense), weights  # a fresh array: in place
         return displace(base, dense), weights
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray | None:

@@ -8,7 +8,8 @@
   by at least 1e-6, eight times float32's resolution).
 * ``fps``: a finite number in :data:`FPS_RANGE`.
 * memory: a result held in memory (``generate``, ``transfer``) must fit in the memory available now
-  (``MemAvailable`` of ``/proc/meminfo``; not checked where that is unknown); the streaming calls
+  (``MemAvailable`` of ``/proc/meminfo``; not checked where that is unknown, nor for results under
+  :data:`UNCHECKED_BYTES`); the streaming calls
   (``generate_to``, ``transfer_to``) hold one chunk.
 
 Output formats bound their own sizes (a ``.glb`` must stay under its 4 GiB format limit):
@@ -25,6 +26,7 @@ MAX_FRAMES_PER_TRANSITION = 10_000
 MAX_FRAMES = 1_000_000
 FPS_RANGE = (0.01, 1000.0)
 GIB = float(1 << 30)
+UNCHECKED_BYTES = 32 << 20  # smaller results are not checked against the available memory
 
 
 def check_fps(fps: float) -> float:
@@ -73,7 +75,13 @@ def available_memory() -> int | None:
 
 
 def check_memory(nbytes: int, what: str, hint: str) -> None:
-    """Refuse (:class:`InputError`) to hold ``nbytes`` in memory when more than is available."""
+    """Refuse (:class:`InputError`) to hold ``nbytes`` in memory when more than is available.
+
+    Requests under :data:`UNCHECKED_BYTES` are not checked: reading ``/proc/meminfo`` costs about 0.2 ms, a
+    few percent of one short transition, and so little memory is never the reason a call fails.
+    """
+    if nbytes < UNCHECKED_BYTES:
+        return
     free = available_memory()
     if free is not None and nbytes > free:
         raise InputError(f"{what} would need {nbytes / GIB:.1f} GiB of memory, more than the "
