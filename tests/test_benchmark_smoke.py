@@ -48,6 +48,10 @@ def test_quick_benchmark_writes_complete_results(tmp_path):
     assert set(iso) >= {"shipped", "legacy_pools"} and iso["shipped"]["1"]["cpu_ms"] > 0
     assert r["threads_speedup"] == pytest.approx(1.0)  # --threads 1: the default is measured against itself
     assert r["transition_ms_by_face"]["bundled"]["1"] == iso["shipped"]["1"]["median_ms"]
+    # each face's reported graph back-to-back too, read by the *_back_to_back goals
+    b2b = r["back_to_back_by_face"][main]
+    assert b2b["graph"] == r["transition_ms_by_face"]["bundled"]["graph"] and b2b["1"]["pause_s"] == 0.0
+    assert r["goals"]["transition_ms_1_thread_back_to_back"]["value"] == r["transition_ms_by_face"]["bundled"]["back_to_back_1"]
     for g, f in r["bandwidth_floor_fraction"].items():
         assert 0 < f < 1.5 and 0 < r["sgemm_floor_fraction"][g] < 1.5, g
     fl = r["floors"][main]["shipped"]

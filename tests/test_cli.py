@@ -311,3 +311,10 @@ def test_cli_startup_loads_neither_numpy_nor_onnxruntime():
     res = subprocess.run([sys.executable, "-c", "from facemotion_runtime import FaceMotion, Sequence; print(1)"],
                          capture_output=True, text=True, env=env, timeout=60)
     assert res.stdout.strip() == "1", res.stderr
+
+
+def test_variety_outside_0_1_is_a_user_error(models, tmp_path):
+    res = fm("generate", "--models", models, "--sequence", "neutral,mouth_open", "--variety", "1.5",
+             "--out", tmp_path / "o.npz")
+    assert_user_error(res, "variety must be from 0")
+    assert list(tmp_path.iterdir()) == []

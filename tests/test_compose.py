@@ -217,3 +217,33 @@ def test_facemotion_interpolate_seeds_ends_on_the_two_seeds(models):
     np.testing.assert_allclose(mix[-1].vertices, b.vertices, atol=1e-3)
     assert np.abs(a.vertices - b.vertices).max() > 1e-2  # two seeds, two motions
     assert mix[1].labels[0] == "mouth_open:seed1:0.67+seed2:0.33"
+
+
+def test_variety_scales_the_noise_and_zero_gives_one_motion_per_pair(gen, neutral):
+    protos = prototypes()
+    full = c.compose(gen, neutral, [0, 2, 3], 7, LABELS, protos, count=4)
+    np.testing.assert_array_equal(c.compose(gen, neutral, [0, 2, 3], 7, LABELS, protos, count=4, variety=1.0), full)
+    z = c.noise(7, 4, 2)
+    half = c.compose(gen, neutral, [0, 2, 3], 7, LABELS, protos, count=4, variety=0.5)
+    np.testing.assert_allclose(half, c.compose(gen, neutral, [0, 2, 3], None, LABELS, protos, count=4, z=z * 0.5))
+    spread = lambda t: float(np.linalg.norm(t - t.mean(axis=0), axis=-1).mean())  # noqa: E731
+    assert spread(half) < spread(full)
+    typical = c.compose(gen, neutral, [0, 2, 3], 7, LABELS, protos, count=4, variety=0.0)
+    np.testing.assert_allclose(typical, np.broadcast_to(typical[0], typical.shape), atol=1e-12)
+    for bad in (-0.1, 1.5, float("nan"), "x"):
+        with pytest.raises(InputError, match="variety must be"):
+            c.noise(0, 1, variety=bad)
+
+
+def test_facemotion_variety_reaches_every_generation_path(models):
+    fm = FaceMotion.load(models, threads=1)
+    a = fm.landmark_track(["neutral", LABELS[2]], seed=3)[0]
+    fm.variety = 0.0
+    b = fm.landmark_track(["neutral", LABELS[2]], seed=3)[0]
+    np.testing.assert_allclose(fm.landmark_track(["neutral", LABELS[2]], seed=4)[0], b, atol=1e-9)
+    assert not np.allclose(a, b)
+    seq = fm.interpolate_seeds(("neutral", LABELS[2]), 1, 2, steps=2)
+    np.testing.assert_allclose(seq[0].vertices, seq[1].vertices, atol=1e-4)  # both seeds: the typical motion
+    with pytest.raises(InputError, match="variety must be"):
+        fm.variety = 2.0
+    assert fm.variety == 0.0

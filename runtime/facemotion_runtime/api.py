@@ -87,8 +87,9 @@ class FaceMotion:
     """Generate expression animations and transfer landmark tracks, with ONNX models."""
 
     def __init__(self, bundle: ModelBundle, decode_chunk: int | None = None, anchor_neutral: bool = True,
-                 decoder: str | None = None, anchor_apex: bool = True):
+                 decoder: str | None = None, anchor_apex: bool = True, variety: float = 1.0):
         self.bundle = bundle
+        self.variety = variety
         #: frames per decoder run (default: :func:`decode_chunk_of` the bundle); up to ``threads`` run at once
         self.decode_chunk = max(1, int(decode_chunk or decode_chunk_of(bundle)))
         #: the decoder kind in use (``s2d``, ``linear`` or ``rig``; default: the bundle's, see :mod:`.decoders`)
@@ -100,6 +101,18 @@ class FaceMotion:
         #: start that is not that apex (the previous generated end) is removed linearly along the transition,
         #: so ends that miss their apex do not carry into the next transition (:func:`~.compose.apex_correction`)
         self.anchor_apex = bool(anchor_apex)
+
+    @property
+    def variety(self) -> float:
+        """How far generated motions range around their label pair's typical motion: the seed's noise is
+        scaled by it (1, the default: the generator's full range, the draws it was trained on; 0: one typical
+        motion per label pair whatever the seed). Lower it for motions that read more surely as their labels
+        (``docs/gan.md``: the trade-off, measured)."""
+        return self._variety
+
+    @variety.setter
+    def variety(self, value: float) -> None:
+        self._variety = compose.check_variety(value)
 
     @classmethod
     def load(cls, models_dir: str | os.PathLike | None = None, *, threads: int | None = None,
@@ -164,7 +177,7 @@ class FaceMotion:
 
     def _compose_args(self) -> dict:
         gc = self.bundle.generator_contract
-        return {"labels": gc.labels, "prototypes": gc.prototypes, "latent_dim": gc.latent_dim}
+        return {"labels": gc.labels, "prototypes": gc.prototypes, "latent_dim": gc.latent_dim, "variety": self.variety}
 
     def motions(self, start: np.ndarray, end: np.ndarray, z: np.ndarray) -> Motion:
         """Generator outputs for label-id pairs: unit SRVFs (B, 29, 68, 3) float64 and amplitudes (B,)."""

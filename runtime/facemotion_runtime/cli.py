@@ -78,6 +78,8 @@ def parser() -> argparse.ArgumentParser:
     _output(p)
     p.add_argument("--sequence", required=True, help="comma-separated labels, e.g. neutral,bareteeth,eyebrow")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variety", type=float, default=1.0,
+                   help="0..1: how far motions range around each label pair's typical one (default 1)")
     p.add_argument("--frames", type=int, default=30, help="frames per transition (default 30)")
     p = sub.add_parser("transfer", help="carry a landmark track onto a face")
     _common(p)
@@ -128,6 +130,8 @@ def _retarget_parser(sub) -> None:
     src.add_argument("--sequence", help="comma-separated labels, e.g. neutral,high_smile,mouth_open,neutral")
     src.add_argument("--weights", type=Path, help="ARKit weights: a facemotion .json or a Live Link Face .csv")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variety", type=float, default=1.0,
+                   help="0..1: how far motions range around each label pair's typical one (default 1)")
     p.add_argument("--frames", type=int, default=30, help="frames per transition (default 30)")
     p.add_argument("--fps", type=float, default=None, help="frame rate (default 30, or the weights file's)")
     p.add_argument("--name", default="facemotion", help="name of the added animation")
@@ -151,6 +155,7 @@ def _retarget(args: argparse.Namespace) -> None:
         from .api import FaceMotion
 
         fm = FaceMotion.load(args.models, threads=args.threads, decoder=args.decoder)
+        fm.variety = args.variety
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
         seq = fm.generate(labels, seed=args.seed, frames=args.frames, fps=args.fps or 30.0)
         weights, fps = getattr(seq, "blendshapes", None), seq.fps
@@ -245,6 +250,7 @@ def run(args: argparse.Namespace) -> None:
                progress=sys.stderr.isatty())
     if args.command == "generate":
         labels = [s.strip() for s in args.sequence.split(",") if s.strip()]
+        fm.variety = args.variety
         fm.generate_to(args.out, labels, seed=args.seed, frames=args.frames, **out)
     else:
         from .tracks import read_track

@@ -10,7 +10,8 @@ evaluation scores is what ships.
 Conventions (for labels ``[l0, ..., lk]``, k transitions, on a face with neutral landmarks ``N``, mm):
 
 * Noise: ``np.random.default_rng(seed).standard_normal((count, k, latent))`` float32, one row per
-  transition (``count=None``: ``(k, latent)``, the same numbers as ``count=1``), :func:`noise`.
+  transition (``count=None``: ``(k, latent)``, the same numbers as ``count=1``), times ``variety`` in
+  [0, 1] (default 1), :func:`noise`.
 * Generator outputs are projected onto the unit sphere and amplitudes clipped at 0 (:func:`motions`).
 * The first transition starts at ``N`` for "neutral", else at ``N + prototypes[l0] * scale(N)``
   (:func:`start_landmarks`; prototypes are normalised apex displacements, ``scale`` the Frobenius norm
@@ -74,11 +75,27 @@ def label_ids(sequence: Seq[str | int], labels: Seq[str]) -> np.ndarray:
     return np.asarray(out, dtype=np.int64)
 
 
-def noise(seed: int | None, *shape: int, latent_dim: int = LATENT_DIM) -> np.ndarray:
-    """The noise of one seed, ``shape + (latent_dim,)`` float32 (``seed`` None: a random one)."""
+def check_variety(variety: float) -> float:
+    """``variety`` as a float if it is in [0, 1], else :class:`InputError`."""
+    try:
+        value = float(variety)
+    except (TypeError, ValueError):
+        raise InputError(f"variety must be a number from 0 to 1, got {variety!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise InputError(f"variety must be from 0 (the most typical motion) to 1 (the generator's full range), "
+                         f"got {variety!r}")
+    return value
+
+
+def noise(seed: int | None, *shape: int, latent_dim: int = LATENT_DIM, variety: float = 1.0) -> np.ndarray:
+    """The noise of one seed, ``shape + (latent_dim,)`` float32 (``seed`` None: a random one), scaled by
+    ``variety`` (the truncation trick: below 1, samples keep nearer the typical motion of their label pair;
+    at 1 the generator's full range, the draws it was trained on)."""
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise InputError(f"seed must be a non-negative integer (or None for a random one), got {seed!r}")
-    return np.random.default_rng(seed).standard_normal((*shape, latent_dim)).astype(np.float32)
+    z = np.random.default_rng(seed).standard_normal((*shape, latent_dim)).astype(np.float32)
+    v = check_variety(variety)
+    return z if v == 1.0 else z * np.float32(v)
 
 
 def start_landmarks(neutral: np.ndarray, label: int, labels: Seq[str], prototypes: np.ndarray) -> np.ndarray:
@@ -117,13 +134,14 @@ def apex_correction(track: np.ndarray, apex: np.ndarray) -> np.ndarray:
 def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], seed: int | None,
             labels: Seq[str], prototypes: np.ndarray, *, count: int | None = None, frames: int = FRAMES,
             start: np.ndarray | None = None, z: np.ndarray | None = None, anchor_neutral: bool = True,
-            anchor_apex: bool = True, latent_dim: int = LATENT_DIM) -> np.ndarray:
+            anchor_apex: bool = True, latent_dim: int = LATENT_DIM, variety: float = 1.0) -> np.ndarray:
     """The landmark track over the labels ``sequence`` (>= 2): ``(k*(frames-1)+1, 68, 3)`` mm for k transitions.
 
     ``neutral``: the face's neutral landmarks (68, 3). ``count`` samples at once (noise ``(count, k, latent)``
     from ``seed``, one generator call): ``(count, k*(frames-1)+1, 68, 3)``. ``start`` (68, 3) or
     ``(count, 68, 3)`` overrides the first start configuration; ``z`` ``(k, latent)`` / ``(count, k, latent)``
     overrides the noise. ``anchor_apex`` / ``anchor_neutral``: the end corrections of the module docstring.
+    ``variety`` scales the seed's noise (:func:`noise`).
     """
     ids = label_ids(sequence, labels)
     if len(ids) < 2:
@@ -131,7 +149,7 @@ def compose(gen: GeneratorFn, neutral: np.ndarray, sequence: Seq[str | int], see
     if frames < 2:
         raise InputError(f"frames per transition must be >= 2, got {frames}")
     n, k = 1 if count is None else int(count), len(ids) - 1
-    z = noise(seed, n, k, latent_dim=latent_dim) if z is None else np.asarray(z, np.float32).reshape(n, k, -1)
+    z = noise(seed, n, k, latent_dim=latent_dim, variety=variety) if z is None else np.asarray(z, np.float32).reshape(n, k, -1)
     m = motions(gen, np.tile(ids[:-1], n), np.tile(ids[1:], n), z.reshape(n * k, -1))
     unit, amp = m.unit.reshape(n, k, *m.unit.shape[1:]), m.amplitude.reshape(n, k)
     neutral = np.asarray(neutral, dtype=np.float64)
@@ -179,7 +197,7 @@ def _taus(steps: int) -> np.ndarray:
 
 def interpolate(gen: GeneratorFn, neutral: np.ndarray, a: tuple[str | int, str | int], b: tuple[str | int, str | int],
                 seed: int | None, labels: Seq[str], prototypes: np.ndarray, *, steps: int = 5, frames: int = FRAMES,
-                latent_dim: int = LATENT_DIM) -> np.ndarray:
+                latent_dim: int = LATENT_DIM, variety: float = 1.0) -> np.ndarray:
     """Tracks ``(steps, frames, 68, 3)`` mm from transition ``a`` to transition ``b`` (label pairs), same noise.
 
     Start landmarks are blended linearly between the two pairs' starts.
@@ -189,7 +207,7 @@ def interpolate(gen: GeneratorFn, neutral: np.ndarray, a: tuple[str | int, str |
     if len(ia) != 2 or len(ib) != 2:
         raise InputError("interpolate takes two (start, end) label pairs")
     neutral = np.asarray(neutral, dtype=np.float64)
-    z = np.repeat(noise(seed, 1, latent_dim=latent_dim), 2, axis=0)
+    z = np.repeat(noise(seed, 1, latent_dim=latent_dim, variety=variety), 2, axis=0)
     m = motions(gen, np.asarray([ia[0], ib[0]]), np.asarray([ia[1], ib[1]]), z)
     s0, s1 = (start_landmarks(neutral, int(i), labels, prototypes) for i in (ia[0], ib[0]))
     starts = (1 - taus)[:, None, None] * s0 + taus[:, None, None] * s1
@@ -198,12 +216,13 @@ def interpolate(gen: GeneratorFn, neutral: np.ndarray, a: tuple[str | int, str |
 
 def interpolate_seeds(gen: GeneratorFn, neutral: np.ndarray, start: str | int, end: str | int, seed_a: int | None,
                       seed_b: int | None, labels: Seq[str], prototypes: np.ndarray, *, steps: int = 5,
-                      frames: int = FRAMES, latent_dim: int = LATENT_DIM) -> np.ndarray:
+                      frames: int = FRAMES, latent_dim: int = LATENT_DIM, variety: float = 1.0) -> np.ndarray:
     """Tracks ``(steps, frames, 68, 3)`` mm of one pair, from the motion of ``seed_a`` to that of ``seed_b``."""
     taus = _taus(steps)
     ids = label_ids([start, end], labels)
     neutral = np.asarray(neutral, dtype=np.float64)
-    z = np.concatenate([noise(seed_a, 1, latent_dim=latent_dim), noise(seed_b, 1, latent_dim=latent_dim)])
+    z = np.concatenate([noise(seed_a, 1, latent_dim=latent_dim, variety=variety),
+                        noise(seed_b, 1, latent_dim=latent_dim, variety=variety)])
     m = motions(gen, np.full(2, ids[0]), np.full(2, ids[1]), z)
     s0 = start_landmarks(neutral, int(ids[0]), labels, prototypes)
     return _blend(m, np.broadcast_to(s0, (steps, *s0.shape)), taus, frames, neutral)

@@ -52,6 +52,8 @@ VARIANTS = {
     "nearest8_end_amp": {"rec_samples": 8, "critic_sees_end": True, "amp_from_motion": True},
     # v7 (from the v2 runs): the same loss at a fifth of the learning rate, longer (training length)
     "nearest8_slow": {"rec_samples": 8, "lr": 1e-4},
+    # v8 (from nearest8_slow@1000): a fifth of that again (annealing)
+    "nearest8_anneal": {"rec_samples": 8, "lr": 2e-5},
 }
 
 
