@@ -18,7 +18,8 @@ notice ships in the bundle as ``LICENSE-ICT-FaceKit.txt``):
    fit ``landmark_fit.npz`` with S2D-Dec's smoothing steps, :mod:`export.landmark_fit`), every
    kind scored on held-out subjects, the most accurate the default; ``manifest.json`` with those numbers;
 5. checks: torch vs onnxruntime on random and real inputs at batch 1 and 17, the runtime loading the
-   folder, model sizes; written to ``docs/results/export_parity.json``.
+   folder, model sizes, the generator's spread per label pair beside the real transitions'
+   (:mod:`export.generator_spread`); written to ``docs/results/export_parity.json``.
 
 Checkpoints and intermediate files go to ``$FACEMOTION_CACHE/default-models/`` (``--work``).
 ``--quick`` is a smoke run (few epochs/iterations) into a scratch folder, never into ``models/``.
@@ -41,6 +42,7 @@ from facemotion_runtime.models import DECODER_FILE, FACE_FILE, GENERATOR_FILE
 
 from .export_decoder import export_decoder_checkpoint
 from .export_generator import export_generator_checkpoint
+from .generator_spread import generator_spread
 from .manifest import write_manifest
 from .onnx_export import max_abs_errors
 
@@ -202,6 +204,7 @@ def build(out: Path, work: Path, *, seed: int, s2d_epochs: int, s2d_minutes: flo
         "training_data": data.source, "num_vertices": data.num_vertices, "labels": fm.labels,
         "s2d_checkpoint_val_mm": float(load_checkpoint(s2d).get("val_mm", float("nan"))),
         "parity": parity(out, s2d, gan, data, trans, seed), "bytes": sizes,
+        "generator_spread": generator_spread(out / GENERATOR_FILE, trans),
         "sizes_ok": bool(all(v <= MODEL_BUDGET.get(n, MAX_MODEL_BYTES) for n, v in sizes.items())
                          and sum(sizes.values()) <= MAX_BUNDLE_BYTES),
         "budget": MODEL_BUDGET,

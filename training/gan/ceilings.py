@@ -38,7 +38,7 @@ from .generate import torch_callable
 from .train import load_checkpoint, load_generator
 
 BETAS = (0.0, 0.25, 0.5, 0.75, 1.0)
-PSIS = (1.0, 0.8, 0.6, 0.4)
+PSIS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.4)
 QUANTILES = (1.0, 0.95, 0.9, 0.75)
 SAMPLES = 64
 

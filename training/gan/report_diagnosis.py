@@ -154,7 +154,44 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
     out += _SWEEP_READING.splitlines() + [""]
     if any("_v4_" in path for path in sweeps):
         out += _SWEEP_V4_READING.splitlines() + [""]
-    return out
+    return out + _later_reading(sweeps)
+
+
+def _row(sweeps: dict, version: str, rig: str, run: str) -> dict | None:
+    s = sweeps.get(f"docs/results/gan_sweep_{version}_{rig}.json")
+    return None if s is None else s["runs"].get(run)
+
+
+def _later_reading(sweeps: dict) -> list[str]:
+    """What the v5-v8 runs changed, against the v3 runs they vary (numbers from the sweep files)."""
+    out = []
+    pick = lambda r: f"{_f(r['diversity_ratio'])} / {_f(r['classification_mean'])}"  # noqa: E731
+    for rig in ("ours", "ict"):
+        ref = _row(sweeps, "v3", rig, "nearest8@300")
+        rows = [(name, _row(sweeps, v, rig, f"{name}@300")) for v, name in
+                (("v4", "nearest8_cls1"), ("v5", "nearest8_amp"), ("v6", "nearest8_end"), ("v6", "nearest8_end_amp"))]
+        rows = [(n, r) for n, r in rows if r]
+        if ref and rows:
+            out.append(f"* **{rig}**, diversity / accuracy after 300 iterations from the shipped generator (20-tree "
+                       f"classifier): `nearest8` {pick(ref)}; " + "; ".join(f"`{n}` {pick(r)}" for n, r in rows) + ".")
+        v2 = _row(sweeps, "v3", rig, "v2")
+        slow = [(k, r) for k, r in (sweeps.get(f"docs/results/gan_sweep_v7_{rig}.json") or {"runs": {}})["runs"].items()
+                if k.startswith("nearest8_slow@")]
+        anneal = [(k, r) for k, r in (sweeps.get(f"docs/results/gan_sweep_v8_{rig}.json") or {"runs": {}})["runs"].items()
+                  if k.startswith("nearest8_anneal@")]
+        if v2 and (slow or anneal):
+            out.append(f"* **{rig}**, from the v2 generator ({pick(v2)}): " + "; ".join(
+                f"`{k}` {pick(r)}" for k, r in slow + anneal) + " (v7: lr 1e-4; v8: then lr 2e-5).")
+    if not out:
+        return []
+    return ["v5 (`--amp-from-motion`), v6 (`--critic-sees-end`): misread samples are mostly the right start and a "
+            "neighbouring end, and their ends miss the end label's apex by about twice what correctly read samples "
+            "do; much of that miss is the amplitude (a transition's end is its start plus the amplitude times the "
+            "unit motion's integral), so the amplitude head was given the motion's features (v5) and the critic the "
+            "end move itself (v6). Neither moves a run off the trade-off. A lower learning rate after the diverse "
+            "fine-tune (v7: the same loss at lr 1e-4, v8: then 2e-5) gives up some of v2's diversity for accuracy, "
+            "and lands a few points of accuracy above the 300-iteration runs of the same diversity: a small step "
+            "off the trade-off, then a plateau (500 and 1,000 iterations read the same):", ""] + out + [""]
 
 
 _SWEEP_READING = """\
