@@ -246,7 +246,12 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
               "scored on onnxruntime through `facemotion_runtime.compose` (the numbers a user gets from "
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
               "end in neutral are anchored on the neutral, as `FaceMotion.generate` does. The shipped "
-              "`models/generator.onnx` is trained on every subject, so it is not scored on these held-out subjects."]
+              "`models/generator.onnx` is trained on every subject, so it is not scored on these held-out subjects: "
+              "it is the same recipe (the nearest-of-8 fine-tune at lr 5e-4, then lr 1e-4 and 2e-5, 1,000 "
+              "iterations each) applied to the bundle's own generator, and its in-sample spread per label pair "
+              "beside the real training transitions is `generator_spread` in `docs/results/export_parity.json` "
+              "(`export.generator_spread`). `FaceMotion.variety` (`--variety`, 0..1, default 1) scales the noise: "
+              "the trade-off it buys is the truncation table of the ceilings section below."]
     lines += ["", "Goals (issue 14): diversity ratio >= 0.7, specificity ratio <= 1.2, accuracy >= 95%, composed "
               "error last/first <= 1.1 over 3 and over 10 transitions. The paper's Table 5 is on real CoMA data; ours is synthetic (CoMA-like), so the numbers are not comparable.", ""]
     for rig, r in results.items():

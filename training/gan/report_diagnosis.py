@@ -135,7 +135,8 @@ def sweep_section(sweeps: dict[str, dict]) -> list[str]:
         return []
     out = ["## Closer to all goals at once: the one-change runs (`python -m training.gan.sweep`, v3 and v4)", ""]
     for path, s in sorted(sweeps.items()):
-        out += [f"**{s['rig']}** (`{path}`, written by `{s.get('command', 'python -m training.gan.sweep')}`): every run fine-tunes `{s['base']}` (the paper's loss, `base`) with one "
+        out += [f"**{s['rig']}** (`{path}`, written by `{s.get('command', 'python -m training.gan.sweep')}`): every run fine-tunes `{s['base']}` (`base`"
+                f"{', the paper' + chr(39) + 's loss' if '/gan/' in s['base'] else ''}) with one "
                 f"setting changed, scored after each of {s.get('ladder', [s['iters']])} iterations (one run, resumed); "
                 f"torch path, {s['samples']} samples per pair, a 20-tree classifier (accuracies read lower than the "
                 "200-tree evaluation), composed with the runtime's apex anchor; rows without a change are checkpoints "
@@ -246,7 +247,15 @@ def ceilings_section(ceil: dict, name: str) -> list[str]:
                                f"{_f(v['diversity_ratio'], 3)} |")
         out.append("")
     out += _CEILINGS_READING.splitlines() + [""]
-    return out
+    for rig, g in gens:
+        ok = [(float(x), v) for x, v in g["truncation_psi"].items() if v["classification"] >= 0.95]
+        if ok:
+            psi, v = max(ok, key=lambda t: t[0])
+            out.append(f"* **{rig}**: the largest `psi` that reads 95 % is {psi:g}, at `diversity_ratio` "
+                       f"{_f(v['diversity_ratio'], 3)}.")
+        else:
+            out.append(f"* **{rig}**: no `psi` measured reads 95 % (at most {_f(max(v['classification'] for v in g['truncation_psi'].values()), 3)}).")
+    return out + [""]
 
 
 _CEILINGS_READING = """\
@@ -265,8 +274,8 @@ def goals_section(detail: dict, name: str, title: str) -> list[str]:
     if not rows:
         return []
     out = [f"### {title}", "", f"Numbers: `{name}` (full evaluation, 64 samples per pair, 200-tree classifier, "
-           "the same evaluation as the two tables above: the v2 generators in `docs/results/gan.json`, the shipped "
-           "ones in `docs/results/gan_before.json`). A sweep run's checkpoint is copied to `<runs>/<rig>/final.pt` "
+           "the same evaluation as the two tables above: the current recipe's generators in `docs/results/gan.json`, "
+           "the paper-loss ones in `docs/results/gan_before.json`, the v2 ones in `docs/results/gan_diagnosis.json`). A sweep run's checkpoint is copied to `<runs>/<rig>/final.pt` "
            "and evaluated with `python -m training.gan.evaluate --rigs <rig> --runs <runs> --json "
            f"{name} --md <elsewhere> --img-dir docs/img/gan_candidate`; the sweep trains with `--seed 1`, so the "
            "run is `python -m training.gan.train --transitions <cache>/gan/<rig>/train.npz --out DIR --batch 64 "
