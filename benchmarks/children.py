@@ -85,7 +85,7 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
 
 
 def transition(models: str, threads: int, repeats: int, legacy_pools: bool = False, pause_s: float = 0.05,
-               decoder: str | None = None) -> dict:
+               decoder: str | None = None, warmup: int = 2) -> dict:
     import numpy as np
     from facemotion_runtime import FaceMotion
 
@@ -104,7 +104,7 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
             if hasattr(fm.decoder, "fused"):
                 fm.decoder.fused = None  # ... and the linear kind's landmark fit too
     labels = fm.labels[:2]
-    for _ in range(2):
+    for _ in range(warmup):  # untimed calls first (back-to-back: until the pool's threads have settled)
         fm.generate(labels, seed=0)
     wall, cpu = [], []
     for _ in range(repeats):
@@ -115,6 +115,7 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
     return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats, "decoder": decoder, "pause_s": pause_s,
+            "warmup": warmup,
             "median_ms": float(np.median(wall)), "p10_ms": float(np.percentile(wall, 10)),
             "p90_ms": float(np.percentile(wall, 90)), "cpu_ms": float(np.median(cpu)), "maxrss_mb": _maxrss_mb()}
 
@@ -128,13 +129,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--mode", choices=["memory", "stream", "load"], default="stream")
     ap.add_argument("--chunk", type=int, default=None, help="frames per decoder run (FaceMotion.decode_chunk)")
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=2, help="untimed calls before the timed ones")
     ap.add_argument("--legacy-pools", action="store_true", help="intra-op pools in both sessions (before issue 13)")
     ap.add_argument("--decoder", default=None, help="decoder kind (bundles with several kinds)")
     ap.add_argument("--pause-s", type=float, default=0.05,
                     help="untimed pause before each timed transition (0: back-to-back calls)")
     a = ap.parse_args(argv)
     if a.what == "transition":
-        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, a.pause_s, decoder=a.decoder)
+        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, a.pause_s, decoder=a.decoder, warmup=a.warmup)
     else:
         out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))

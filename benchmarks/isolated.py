@@ -14,11 +14,12 @@ from .measure import _child
 
 
 def transition_child(models: Path, threads: int, repeats: int, legacy_pools: bool = False,
-                     decoder: str | None = None, pause_s: float | None = None) -> dict:
+                     decoder: str | None = None, pause_s: float | None = None, warmup: int | None = None) -> dict:
     """One configuration in a fresh process; ``pause_s`` (default: the child's 50 ms) before each timed call,
-    0 for back-to-back calls."""
+    0 for back-to-back calls; ``warmup`` untimed calls first (default: the child's 2)."""
     args = ["transition", "--models", str(models), "--threads", str(threads), "--repeats", str(repeats)]
     args += [] if pause_s is None else ["--pause-s", str(pause_s)]
+    args += [] if warmup is None else ["--warmup", str(warmup)]
     return _child(args + (["--legacy-pools"] if legacy_pools else []) + (["--decoder", decoder] if decoder else []))
 
 
@@ -56,11 +57,19 @@ def isolated_transitions(bundles: dict[str, Path], thread_counts: list[int], rep
     return out
 
 
+B2B_WARMUP, B2B_REPEATS = 20, 40
+
+
 def back_to_back(models: Path, thread_counts: list[int], repeats: int) -> dict:
     """``{threads: child result}`` of back-to-back calls (no pause: a stream, a batch or a busy server, caches
     warm), one fresh process per thread count, interleaved with the other thread counts' processes twice and
-    the faster median of each kept (the shared machine's drift hits each count alike)."""
-    runs = [{str(t): transition_child(models, t, repeats, pause_s=0.0) for t in thread_counts} for _ in range(2)]
+    the faster median of each kept (the shared machine's drift hits each count alike). Each process makes
+    :data:`B2B_WARMUP` untimed calls first and times at least :data:`B2B_REPEATS`: a pool's second thread takes
+    some 10-20 back-to-back calls to settle (its first calls run up to 2x slower), which is not what a stream
+    sees."""
+    reps = max(int(repeats), B2B_REPEATS)
+    runs = [{str(t): transition_child(models, t, reps, pause_s=0.0, warmup=B2B_WARMUP) for t in thread_counts}
+            for _ in range(2)]
     return {t: min((r[t] for r in runs), key=lambda r: r["median_ms"]) for t in runs[0]}
 
 
