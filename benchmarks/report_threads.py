@@ -25,6 +25,22 @@ def _vertex_blocks(r: dict) -> int:
     return -(-r["faces"][0]["vertices"] // VERTEX_BLOCK)
 
 
+def _b2b_row(by_face: dict) -> dict:
+    """One measured row of the back-to-back table (its settings are the same for all)."""
+    first = next(iter(by_face.values()), {})
+    return next((v for v in first.values() if isinstance(v, dict)), {})
+
+
+def rows_of(by_face: dict) -> str:
+    """The timed calls per process of the back-to-back rows (as measured)."""
+    return str(_b2b_row(by_face).get("repeats", "n/a"))
+
+
+def warm_of(by_face: dict) -> str:
+    """The untimed calls per process before them (as measured; 2 before the warm-up was recorded)."""
+    return str(_b2b_row(by_face).get("warmup", 2))
+
+
 def threads_section(r: dict) -> list[str]:
     cpus = r["default_threads"]
     L = ["## Threads", "",
@@ -46,8 +62,9 @@ def threads_section(r: dict) -> list[str]:
     by_face = r.get("back_to_back_by_face") or {}
     if by_face:
         L += ["", "The same, back-to-back (no pause before a call: a stream, a batch, a busy server), each face's "
-              "reported graph, the faster of two interleaved rounds of fresh processes; the `*_back_to_back` goals "
-              "read these:", "",
+              "reported graph, the faster of two interleaved rounds of fresh processes, each timing "
+              f"{rows_of(by_face)} calls after {warm_of(by_face)} untimed ones (a pool's second thread runs its first "
+              "10-20 back-to-back calls up to 2x slower before it settles); the `*_back_to_back` goals read these:", "",
               "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
               "|---|---|" + "---|" * cpus]
         for face, rows in by_face.items():
