@@ -160,3 +160,28 @@ def test_a_late_worker_does_not_hold_the_linear_solve_up():
         release.set()
     assert waited < 2.0, f"generate waited {waited:.2f} s for a busy worker"
     assert np.array_equal(seq.vertices, ref.vertices) and np.array_equal(seq.blendshapes, ref.blendshapes)
+
+
+def test_the_s2d_kind_keeps_its_products_on_threads():
+    """The s2d kind's landmark spread and its weights' right-hand side run on onnxruntime (``threads``
+    single-threaded runs), as numpy computes them, and ``threads=1`` stays on one CPU (numpy's BLAS used
+    every core there: CPU 1.6x the wall time on 2 cores)."""
+    from pathlib import Path
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    fm = FaceMotion.load(models, threads=1, decoder="s2d")
+    dec = fm.decoder
+    d = np.random.default_rng(0).normal(0, 2, (12, len(fm.landmark_indices), 3)).astype(np.float32)
+    dense = fm.decode(d)
+    weights = dec.weights_from_dense(dense)
+    assert dec.landmark_fit.product is not None and dec._projection is not None
+    product, dec.landmark_fit.product = dec.landmark_fit.product, None  # numpy's products, for reference
+    np.testing.assert_allclose(fm.decode(d), dense, atol=1e-4)
+    dec.landmark_fit.product = product
+    rhs = dense.reshape(len(dense), -1) @ dec.rig.flat[dec.dense_solver().free].T
+    np.testing.assert_allclose(weights, dec.dense_solver().solve_normal(rhs.astype(np.float64)), atol=1e-4)
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(5):
+        dec.weights_from_dense(fm.decode(d))
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    assert cpu <= 1.2 * wall + 0.01, (cpu, wall)

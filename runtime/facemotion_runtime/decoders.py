@@ -82,6 +82,11 @@ class Decoder:
         #: the rig evaluation ``weights @ shapes`` (:class:`~.onnx_matmul.MatMulModel`: ``threads``
         #: concurrent single-threaded runs); None: numpy (:meth:`ArkitRig.evaluate`)
         self.matmul: MatMulModel | None = None
+        #: the dense weights' right-hand side ``dense @ shapes^T`` on onnxruntime (built on first use, on
+        #: ``threads`` workers and ``providers`` as the bundle's other products); numpy's BLAS pool would
+        #: use every core whatever ``threads`` says
+        self.threads, self.providers = 1, None
+        self._projection: MatMulModel | None = None
 
     def evaluate(self, weights: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
         """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes;
@@ -128,8 +133,10 @@ class Decoder:
         """ARKit weights (T, 52) from dense displacements (T, N, 3) (normal equations in float32 GEMM)."""
         solver = self.dense_solver()
         flat = np.asarray(dense, np.float32).reshape(len(dense), -1)
-        rhs = flat @ self._need_rig().flat[solver.free].T
-        return solver.solve_normal(rhs.astype(np.float64))
+        if self._projection is None:
+            self._projection = MatMulModel(self._need_rig().flat[solver.free].T, workers=self.threads,
+                                           providers=self.providers, name="dense_projection.onnx")
+        return solver.solve_normal(self._projection(flat).astype(np.float64))
 
     def weights_from_landmarks(self, landmark_displacement: np.ndarray) -> np.ndarray:
         d = np.asarray(landmark_displacement, np.float64)
@@ -366,7 +373,12 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK, ref
     if kind == "s2d":
         smooth = refine and int((settings.get("smooth") or {}).get("iterations", 0)) > 0
         lap = MeshLaplacian(bundle.face.faces, bundle.decoder_contract.num_vertices) if smooth else None
-        return S2dDecoder(bundle.decoder, rig, landmarks, settings, chunk, fit, lap)
+        decoder = S2dDecoder(bundle.decoder, rig, landmarks, settings, chunk, fit, lap)
+        decoder.threads, decoder.providers = bundle.threads, bundle.decoder.providers
+        if fit is not None:  # the residual's spread on onnxruntime too (``threads`` runs of vertex blocks)
+            fit.product = MatMulModel(fit.weights.T, workers=bundle.threads, providers=bundle.decoder.providers,
+                                      name="landmark_spread.onnx")
+        return decoder
     if rig is None:
         raise ModelError(f"the '{kind}' decoder needs {RIG_FILE}, which the manifest does not list; rebuild the models")
     if kind == "linear":
@@ -376,6 +388,7 @@ def open_decoder(bundle, kind: str | None = None, chunk: int = DECODE_CHUNK, ref
         decoder = RigDecoder(rig, landmarks, settings)
     # the shapes' product on onnxruntime, ``threads`` runs at once (numpy's BLAS pool ignores ``threads``)
     providers = bundle.decoder.providers
+    decoder.threads, decoder.providers = bundle.threads, providers
     if fit is None:
         decoder.matmul = MatMulModel(rig.flat, workers=bundle.threads, providers=providers)
     else:  # the linear kind with its landmark fit: c D' + W x + base (LinearDecoder._dense)

@@ -36,6 +36,9 @@ class LandmarkFit:
         if self.weights.ndim != 2 or self.weights.shape[1] != len(self.landmarks):
             raise ModelError(f"{LANDMARK_FIT_FILE}: weights must be (N, {len(self.landmarks)}), "
                              f"got {self.weights.shape}; rebuild the models")
+        #: ``x @ weights^T`` on onnxruntime (a :class:`~.onnx_matmul.MatMulModel`, set by the decoder that
+        #: uses :meth:`apply`, on its ``threads``); None: numpy, whose BLAS pool ignores ``threads``
+        self.product = None
 
     def residual(self, dense: np.ndarray, landmark_displacement: np.ndarray) -> np.ndarray:
         """(T, K, 3) float32: the requested landmark displacements minus the decoded ones."""
@@ -48,8 +51,9 @@ class LandmarkFit:
             return dense
         r = self.residual(dense, landmark_displacement)  # (T, K, 3)
         t, k, _ = r.shape
-        spread = self.weights @ r.transpose(1, 0, 2).reshape(k, t * 3)  # (N, T*3)
-        return dense + spread.reshape(len(self.weights), t, 3).transpose(1, 0, 2)
+        rows = np.ascontiguousarray(r.transpose(0, 2, 1)).reshape(t * 3, k)  # (T*3, K)
+        spread = rows @ self.weights.T if self.product is None else self.product(rows)  # (T*3, N)
+        return dense + spread.reshape(t, 3, len(self.weights)).transpose(0, 2, 1)
 
 
     def corrected_shapes(self, flat: np.ndarray) -> np.ndarray:
