@@ -1,6 +1,6 @@
 """How far a bundle's generated transitions spread per label pair, beside its real training transitions.
 
-``python -m export.generator_spread models/generator.onnx [--transitions WORK/transitions.npz]``
+``python -m export.generator_spread models/generator.onnx --transitions WORK/transitions.npz``
 
 The shipped generator is trained on every subject, so it has no held-out subjects to be scored on
 (``docs/gan.md`` scores the same recipe on held-out subjects). This is the in-sample check the build
@@ -46,16 +46,14 @@ def generator_spread(onnx_path: str | Path, trans: Transitions, samples: int = 1
 
 
 def main(argv: list[str] | None = None) -> None:
-    from .build_default_models import PRESET, RIG, _cache
-
     ap = argparse.ArgumentParser(prog="python -m export.generator_spread", description=__doc__.splitlines()[0])
     ap.add_argument("generator", type=Path, help="generator.onnx")
-    ap.add_argument("--transitions", type=Path, default=None,
-                    help=f"its training transitions (default: the {RIG}/{PRESET} build's, in the cache)")
+    ap.add_argument("--transitions", type=Path, required=True,
+                    help="its training transitions (the shipped bundle's: <cache>/default-models/"
+                         "seed0-ict-coma-emotions/transitions.npz, written by export.build_default_models)")
     ap.add_argument("--samples", type=int, default=16)
     args = ap.parse_args(argv)
-    path = args.transitions or _cache() / f"seed0-{RIG}-{PRESET}" / "transitions.npz"
-    print(json.dumps(generator_spread(args.generator, Transitions.load(path), args.samples), indent=1))
+    print(json.dumps(generator_spread(args.generator, Transitions.load(args.transitions), args.samples), indent=1))
 
 
 if __name__ == "__main__":

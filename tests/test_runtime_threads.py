@@ -173,15 +173,16 @@ def test_the_s2d_kind_keeps_its_products_on_threads():
     dec = fm.decoder
     d = np.random.default_rng(0).normal(0, 2, (12, len(fm.landmark_indices), 3)).astype(np.float32)
     dense = fm.decode(d)
-    weights = dec.weights_from_dense(dense)
+    weights = dec.weights_from_dense(dense)  # its first call also forms the rig's Gram matrix, on numpy
     assert dec.landmark_fit.product is not None and dec._projection is not None
-    product, dec.landmark_fit.product = dec.landmark_fit.product, None  # numpy's products, for reference
-    np.testing.assert_allclose(fm.decode(d), dense, atol=1e-4)
-    dec.landmark_fit.product = product
-    rhs = dense.reshape(len(dense), -1) @ dec.rig.flat[dec.dense_solver().free].T
-    np.testing.assert_allclose(weights, dec.dense_solver().solve_normal(rhs.astype(np.float64)), atol=1e-4)
+    time.sleep(0.5)  # numpy's BLAS workers spin a while after a product: not this decode's CPU time
     c0, t0 = time.process_time(), time.perf_counter()
     for _ in range(5):
         dec.weights_from_dense(fm.decode(d))
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     assert cpu <= 1.2 * wall + 0.01, (cpu, wall)
+    product, dec.landmark_fit.product = dec.landmark_fit.product, None  # numpy's products, for reference
+    np.testing.assert_allclose(fm.decode(d), dense, atol=1e-4)
+    dec.landmark_fit.product = product
+    rhs = dense.reshape(len(dense), -1) @ dec.rig.flat[dec.dense_solver().free].T
+    np.testing.assert_allclose(weights, dec.dense_solver().solve_normal(rhs.astype(np.float64)), atol=1e-4)
