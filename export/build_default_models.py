@@ -12,7 +12,8 @@ notice ships in the bundle as ``LICENSE-ICT-FaceKit.txt``):
 2. S2D-Dec: ``training.s2d.train.train_s2d`` on its frames (cosine learning-rate decay over the epochs or
    the time budget, whichever ends first: it beat the paper's constant rate in the evaluation's Table 4);
 3. Motion3DGAN: ``training.data.augment.augment`` (real + geodesic-augmented transitions), then
-   ``training.gan.train.train``;
+   ``training.gan.train.train`` (2,200 iterations), then three fine-tunes of 1,000 with the L1 to the nearest
+   of 8 samples at lr 5e-4, 1e-4 and 2e-5 (:data:`DIVERSE_STAGES`, ``--gan-diverse-iters``);
 4. export (``export.export_decoder`` / ``export.export_generator``), ``face.ply`` (the decoder's template
    neutral, mm); then the other decoder kinds (``export.build_kinds``: ``rig.npz``, ``linear.npz``, and the landmark
    fit ``landmark_fit.npz`` with S2D-Dec's smoothing steps, :mod:`export.landmark_fit`), every
@@ -74,23 +75,37 @@ def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int
     return train_s2d(data, cfg)
 
 
+#: issue 14's fine-tunes after the base run: the L1 to the nearest of 8 samples (diverse motions) at these
+#: learning rates, each from the previous one (docs/gan.md: the same recipe on held-out subjects)
+DIVERSE_STAGES = (5e-4, 1e-4, 2e-5)
+
+
 def train_generator(data, work: Path, iters: int, seed: int, threads: int, command: str,
-                    reuse: bool = False, preset: str = PRESET) -> tuple[Path, object]:
+                    reuse: bool = False, preset: str = PRESET, diverse_iters: int = 1000) -> tuple[Path, object]:
     from training.data.augment import augment
     from training.data.synth.presets import get_preset
     from training.data.transitions import Transitions
     from training.gan.train import TrainConfig, train
 
     torch.set_num_threads(threads)
+    stages = [work / "gan-diverse" / f"stage{k + 1}" / "final.pt" for k in range(len(DIVERSE_STAGES) if diverse_iters else 0)]
+    last = stages[-1] if stages else work / "gan" / "final.pt"
+    if reuse and last.is_file() and (work / "transitions.npz").is_file():
+        return last, Transitions.load(work / "transitions.npz")
     if reuse and (work / "gan" / "final.pt").is_file() and (work / "transitions.npz").is_file():
-        return work / "gan" / "final.pt", Transitions.load(work / "transitions.npz")
-    trans = augment(data, get_preset(preset).labels, seed=seed)
-    trans_path = trans.save(work / "transitions.npz")
-    # lr 5e-4, batch 64: the settings docs/gan.md evaluates (the paper's 1e-4 / 128 needs far more iterations
-    # than a 2-core CPU gives in reasonable time; see docs/gan.md)
-    cfg = TrainConfig(iters=iters, seed=seed, lr=5e-4, batch=64, ckpt_every=max(50, iters // 5))
-    ckpt = train(trans_path, work / "gan", cfg,
-                 command=command)
+        ckpt, trans = work / "gan" / "final.pt", Transitions.load(work / "transitions.npz")
+        trans_path = work / "transitions.npz"
+    else:
+        trans = augment(data, get_preset(preset).labels, seed=seed)
+        trans_path = trans.save(work / "transitions.npz")
+        # lr 5e-4, batch 64: the settings docs/gan.md evaluates (the paper's 1e-4 / 128 needs far more iterations
+        # than a 2-core CPU gives in reasonable time; see docs/gan.md)
+        cfg = TrainConfig(iters=iters, seed=seed, lr=5e-4, batch=64, ckpt_every=max(50, iters // 5))
+        ckpt = train(trans_path, work / "gan", cfg, command=command)
+    for k, (lr, path) in enumerate(zip(DIVERSE_STAGES, stages)):
+        cfg = TrainConfig(iters=diverse_iters, seed=seed + (k > 0), lr=lr, batch=64, rec_samples=8,
+                          ckpt_every=max(50, diverse_iters // 4), init=str(ckpt))
+        ckpt = train(trans_path, path.parent, cfg, command=f"{command} (diverse stage {k + 1}, lr {lr:g})")
     return ckpt, trans
 
 
@@ -129,7 +144,7 @@ def build(out: Path, work: Path, *, seed: int, s2d_epochs: int, s2d_minutes: flo
           gan_iters: int, threads: int, command: str, results: Path | None, reuse: bool = False,
           rig: str = RIG, s2d_schedule: str = "cosine", preset: str = PRESET, kinds: bool = True,
           kinds_options: dict | None = None, kinds_only: bool = False,
-          gan_checkpoint: Path | None = None) -> dict:
+          gan_checkpoint: Path | None = None, gan_diverse_iters: int = 1000) -> dict:
     """Train (or with ``reuse``, take the checkpoints already in ``work``), export, check, report.
 
     ``rig`` is ``"ours"`` (what ships), ``"ict"`` or an ARKit-style rig folder (your own models).
@@ -180,7 +195,7 @@ def build(out: Path, work: Path, *, seed: int, s2d_epochs: int, s2d_minutes: flo
 
         gan, trans = Path(gan_checkpoint), Transitions.load(work / "transitions.npz")
     else:
-        gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset)
+        gan, trans = train_generator(data, work, gan_iters, seed, threads, command, reuse, preset, gan_diverse_iters)
     t_gan = time.time()
     export_generator_checkpoint(gan, out / GENERATOR_FILE,
                                 training_data=f"{data.source}, augmented transitions (training.data.augment, seed {seed})")
@@ -236,6 +251,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="S2D learning rate: cosine decay (default) or the paper's constant 1e-3")
     ap.add_argument("--s2d-frame-step", type=int, default=4, help="train S2D on every k-th frame")
     ap.add_argument("--gan-iters", type=int, default=2200)
+    ap.add_argument("--gan-diverse-iters", type=int, default=1000,
+                    help="iterations of each of the three diverse fine-tunes after the base run (0: none)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--reuse", action="store_true",
                     help="re-export the checkpoints already in --work (train only those missing)")
@@ -257,13 +274,14 @@ def main(argv: list[str] | None = None) -> None:
     work = args.work or _cache() / ("quick" if args.quick else f"seed{args.seed}{rig_tag}")
     if args.quick:
         out = args.out if args.out != REPO / "models" else work / "models"
-        report = build(out, work, seed=args.seed, s2d_epochs=1, s2d_minutes=1.0, s2d_frame_step=40, gan_iters=10,
+        report = build(out, work, seed=args.seed, s2d_epochs=1, s2d_minutes=1.0, s2d_frame_step=40, gan_iters=10, gan_diverse_iters=2,
                        threads=args.threads, command=command, results=None, rig=args.rig, preset=args.preset,
                        kinds=not args.no_kinds, kinds_options=QUICK_KINDS)
     else:
         results = REPO / "docs" / "results" / "export_parity.json" if args.rig == RIG else args.out / "build.json"
         report = build(args.out, work, seed=args.seed, s2d_epochs=args.s2d_epochs, s2d_minutes=args.s2d_minutes,
                        s2d_frame_step=args.s2d_frame_step, gan_iters=args.gan_iters, threads=args.threads,
+                       gan_diverse_iters=args.gan_diverse_iters,
                        command=command, results=results, reuse=args.reuse, rig=args.rig,
                        s2d_schedule=args.s2d_schedule, preset=args.preset, kinds=not args.no_kinds,
                        kinds_only=args.kinds_only, gan_checkpoint=args.gan_checkpoint)
