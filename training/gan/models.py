@@ -95,15 +95,18 @@ class Generator(nn.Module):
         return v, self.amp(x)[:, 0]
 
 
+def _pad_inputs(state: dict, own: dict, key: str) -> dict:
+    """``state`` with the Linear weight ``key`` given zero columns for the inputs ``own`` has and it lacks."""
+    have, want = state[key], own[key]
+    if have.shape != want.shape and have.shape[0] == want.shape[0] and have.shape[1] < want.shape[1]:
+        state[key] = torch.cat([have, have.new_zeros(want.shape[0], want.shape[1] - have.shape[1])], dim=1)
+    return state
+
+
 def adapt_generator_state(state: dict, generator: Generator) -> dict:
     """A generator state dict made loadable into ``generator``: an amplitude head trained without the motion
     features gets zero weights for them (the same function until training moves them)."""
-    out = dict(state)
-    want = generator.state_dict()["amp.0.weight"]
-    have = out["amp.0.weight"]
-    if have.shape != want.shape and have.shape[0] == want.shape[0] and have.shape[1] < want.shape[1]:
-        out["amp.0.weight"] = torch.cat([have, have.new_zeros(want.shape[0], want.shape[1] - have.shape[1])], dim=1)
-    return out
+    return _pad_inputs(dict(state), generator.state_dict(), "amp.0.weight")
 
 
 def end_displacement(p: torch.Tensor, v: torch.Tensor, log_amp_std: torch.Tensor, log_mean: torch.Tensor,
@@ -121,11 +124,7 @@ def adapt_critic_state(state: dict, critic: Critic) -> dict:
     """A critic state dict made loadable into ``critic``: parts it lacks (the end features of
     ``critic_sees_end``) keep ``critic``'s own values, and the FC's new inputs start with zero weights."""
     own = critic.state_dict()
-    out = {k: state.get(k, v) for k, v in own.items()}
-    have, want = out["fc.0.weight"], own["fc.0.weight"]
-    if have.shape != want.shape and have.shape[0] == want.shape[0] and have.shape[1] < want.shape[1]:
-        out["fc.0.weight"] = torch.cat([have, have.new_zeros(want.shape[0], want.shape[1] - have.shape[1])], dim=1)
-    return out
+    return _pad_inputs({k: state.get(k, v) for k, v in own.items()}, own, "fc.0.weight")
 
 
 class Critic(nn.Module):
