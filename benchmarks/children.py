@@ -2,7 +2,7 @@
 
     python -m benchmarks.children cold --models DIR --threads 1
     python -m benchmarks.children rss --models DIR --threads 1 --frames 600 --mode stream|memory|load
-    python -m benchmarks.children transition --models DIR --threads 2 [--repeats 20] [--legacy-pools]
+    python -m benchmarks.children transition --models DIR --threads 2 [--repeats 20] [--legacy-pools] [--os-placement]
 
 Only the standard library is imported before the clock starts, so ``cold`` times ``import
 facemotion_runtime`` + ``FaceMotion.load()`` + the first ``generate`` of one 30-frame transition.
@@ -13,7 +13,8 @@ builds the whole :class:`Sequence` (``generate``), ``stream`` writes a ``.glb`` 
 spinning workers beside it): wall and CPU ms per call (medians), with an untimed pause between calls longer
 than onnxruntime's spin time; ``--legacy-pools`` gives both sessions ``threads`` intra-op threads and
 decodes the chunks one after the other, and the linear / rig kinds evaluate their shapes with numpy (the
-runtime before issue 13), for the side-by-side comparison.
+runtime before issue 13), for the side-by-side comparison; ``--os-placement`` leaves the helper threads where
+the OS puts them (:mod:`facemotion_runtime.helper_threads` off).
 """
 
 from __future__ import annotations
@@ -85,9 +86,11 @@ def rss(models: str, threads: int, frames: int, mode: str, chunk: int | None = N
 
 
 def transition(models: str, threads: int, repeats: int, legacy_pools: bool = False, pause_s: float = 0.05,
-               decoder: str | None = None, warmup: int = 2) -> dict:
+               decoder: str | None = None, warmup: int = 2, os_placement: bool = False) -> dict:
     import numpy as np
-    from facemotion_runtime import FaceMotion
+    from facemotion_runtime import FaceMotion, helper_threads
+
+    helper_threads.KEEP_OFF_CALLER = not os_placement
 
     # ``decoder``: a decoder kind of bundles that declare several (s2d, linear, rig)
     fm = FaceMotion.load(models, threads=threads, **({"decoder": decoder} if decoder else {}))
@@ -115,7 +118,7 @@ def transition(models: str, threads: int, repeats: int, legacy_pools: bool = Fal
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
     return {"threads": threads, "legacy_pools": legacy_pools, "repeats": repeats, "decoder": decoder, "pause_s": pause_s,
-            "warmup": warmup,
+            "warmup": warmup, "os_placement": os_placement,
             "median_ms": float(np.median(wall)), "p10_ms": float(np.percentile(wall, 10)),
             "p90_ms": float(np.percentile(wall, 90)), "cpu_ms": float(np.median(cpu)), "maxrss_mb": _maxrss_mb()}
 
@@ -131,12 +134,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=2, help="untimed calls before the timed ones")
     ap.add_argument("--legacy-pools", action="store_true", help="intra-op pools in both sessions (before issue 13)")
+    ap.add_argument("--os-placement", action="store_true",
+                    help="helper threads placed by the OS, not kept off the caller's CPU (before helper_threads)")
     ap.add_argument("--decoder", default=None, help="decoder kind (bundles with several kinds)")
     ap.add_argument("--pause-s", type=float, default=0.05,
                     help="untimed pause before each timed transition (0: back-to-back calls)")
     a = ap.parse_args(argv)
     if a.what == "transition":
-        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, a.pause_s, decoder=a.decoder, warmup=a.warmup)
+        out = transition(a.models, a.threads, a.repeats, a.legacy_pools, a.pause_s, decoder=a.decoder, warmup=a.warmup,
+                         os_placement=a.os_placement)
     else:
         out = cold(a.models, a.threads) if a.what == "cold" else rss(a.models, a.threads, a.frames, a.mode, a.chunk)
     print(json.dumps(out))

@@ -2,7 +2,8 @@
 working at once (each timed back-to-back and after a sleep: the regimes of
 :func:`benchmarks.isolated.back_to_back` and the paused rows). On a virtual machine whose idle vCPU is
 parked by the host, the second core comes back some milliseconds after the work starts: the pair's
-parallel speed-up is the number that shows it.
+parallel speed-up is the number that shows it. ``two_threads_placed`` repeats it with the runtime's thread
+placement (:mod:`facemotion_runtime.helper_threads`): the same machine, the threads kept on separate CPUs.
 
 ``python -m benchmarks.idle_effect`` prints the medians (ms); :mod:`benchmarks.run` stores them as
 ``idle_effect`` in ``docs/results/performance.json``.
@@ -10,6 +11,7 @@ parallel speed-up is the number that shows it.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
@@ -48,12 +50,19 @@ def idle_effect(megabytes: float = 7.0, pause_s: float = 0.05, repeats: int = 30
         warm, idle = _median_ms(fn, 0.0, repeats), _median_ms(fn, pause_s, repeats)
         out[name] = {"back_to_back_ms": warm, "after_idle_ms": idle, "ratio": idle / warm}
     out["two_threads"] = two_threads(pause_s, repeats)
+    out["two_threads_placed"] = two_threads(pause_s, repeats, placed=True)
     return out
 
 
-def two_threads(pause_s: float = 0.05, repeats: int = 30, updates: int = 40) -> dict:
+def two_threads(pause_s: float = 0.05, repeats: int = 30, updates: int = 40, placed: bool = False) -> dict:
     """Parallel speed-up of two threads each hashing ``updates`` x 256 KB (hashlib releases the GIL; the data
-    stays in the caches): ``2 x one task / the pair``, back-to-back and after ``pause_s`` of sleep."""
+    stays in the caches): ``2 x one task / the pair``, back-to-back and after ``pause_s`` of sleep.
+
+    ``placed``: the helper is a :class:`facemotion_runtime.helper_threads.HelperPool` thread and the pair runs
+    inside its ``placed()`` (caller kept on its CPU, helper off it), as the runtime's parallel calls do;
+    otherwise a plain ``ThreadPoolExecutor`` thread wherever the OS puts it."""
+    from facemotion_runtime.helper_threads import HelperPool
+
     data = b"\0" * (256 * 1024)
 
     def task() -> None:
@@ -61,16 +70,22 @@ def two_threads(pause_s: float = 0.05, repeats: int = 30, updates: int = 40) -> 
         for _ in range(updates):
             h.update(data)
 
-    with ThreadPoolExecutor(1) as pool:
-        def pair() -> None:
+    pool = HelperPool(1, "idle-effect") if placed else ThreadPoolExecutor(1)
+    where = pool.placed if placed else contextlib.nullcontext
+
+    def pair() -> None:
+        with where():
             f = pool.submit(task)
             task()
             f.result()
 
-        out: dict = {"task_kib": 256 * updates}
+    out: dict = {"task_kib": 256 * updates, "placed": placed}
+    try:
         for name, pause in (("back_to_back", 0.0), ("after_idle", pause_s)):
             one, both = _median_ms(task, pause, repeats), _median_ms(pair, pause, repeats)
             out[name] = {"one_ms": one, "pair_ms": both, "parallel_speedup": 2 * one / both}
+    finally:
+        pool.shutdown()
     return out
 
 

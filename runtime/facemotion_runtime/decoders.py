@@ -263,9 +263,10 @@ class LinearDecoder(Decoder):
         def solve() -> np.ndarray:
             return self._weights_of(landmark_displacement, None, c)
 
-        weights = product.model.submit(solve)
-        frames = self._dense(landmark_displacement, base, c)
-        return frames, product.model.claim(weights, solve)  # not started by then: solved here
+        with product.model.placed():
+            weights = product.model.submit(solve)
+            frames = self._dense(landmark_displacement, base, c)
+            return frames, product.model.claim(weights, solve)  # not started by then: solved here
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray | None) -> np.ndarray:
         return self._weights_of(landmark_displacement, dense, None)

@@ -21,21 +21,25 @@ kernels of tens of microseconds), so onnxruntime's intra-op pool mostly synchron
 spins its workers for milliseconds, stealing the cores the next stage needs. :meth:`OnnxModel.run_chunks`
 scales instead over *concurrent runs*: frame chunks run at the same time on ``workers`` threads, each on a
 single-threaded session (the GIL is released inside ``run``), so no worker ever waits or spins and every
-chunk is computed by the same kernels whatever the number of workers (bit-identical output).
+chunk is computed by the same kernels whatever the number of workers (bit-identical output). The helper
+threads are kept off the caller's CPU (:mod:`~facemotion_runtime.helper_threads`): after an idle pause a
+virtual machine would otherwise run both on one core.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
 
 from .errors import InputError, ModelError
+from .helper_threads import HelperPool
 from .manifest import read_verified
 from .onnx_scan import external_tensors
 from .threads import default_threads
@@ -104,7 +108,7 @@ class OnnxModel:
         #: concurrent runs of :meth:`run_chunks` (threads of this process, each running one chunk)
         self.workers = check_threads(workers)
         self._session = None
-        self._pool: ThreadPoolExecutor | None = None
+        self._pool: HelperPool | None = None
         self._lock = threading.Lock()
 
     @property
@@ -210,13 +214,14 @@ class OnnxModel:
         helpers = min(self.workers, count) - 1
         if helpers > 0:
             _ = self.session  # created once, before the threads race for it
-            futures = [self._executor().submit(work) for _ in range(helpers)]
-            try:
-                work()
-            finally:
-                for f in futures:  # a helper that has not started finds nothing left: it is not waited for
-                    if not f.cancel():
-                        f.result()
+            with self.placed():
+                futures = [self._executor().submit(work) for _ in range(helpers)]
+                try:
+                    work()
+                finally:
+                    for f in futures:  # a helper that has not started finds nothing left: it is not waited for
+                        if not f.cancel():
+                            f.result()
         else:
             work()
 
@@ -233,6 +238,11 @@ class OnnxModel:
             return done
         return self._executor().submit(fn)
 
+    def placed(self):
+        """Context of one parallel call: the caller's thread stays on its CPU and the helpers off it
+        (:meth:`~facemotion_runtime.helper_threads.HelperPool.placed`; nothing with one worker)."""
+        return self._executor().placed() if self.workers > 1 else contextlib.nullcontext()
+
     @staticmethod
     def claim(future: Future[T], fn: Callable[[], T]) -> T:
         """The result of ``future`` (from :meth:`submit` of ``fn``), or ``fn()`` on the caller's thread when no
@@ -240,10 +250,9 @@ class OnnxModel:
         late) never holds the caller up, so no thread count is slower than one."""
         return fn() if future.cancel() else future.result()
 
-    def _executor(self) -> ThreadPoolExecutor:
+    def _executor(self) -> HelperPool:
         if self._pool is None:
             with self._lock:
                 if self._pool is None:
-                    self._pool = ThreadPoolExecutor(max_workers=self.workers - 1,
-                                                    thread_name_prefix=f"facemotion-{self.path.stem}")
+                    self._pool = HelperPool(self.workers - 1, f"facemotion-{self.path.stem}")
         return self._pool
