@@ -7,7 +7,6 @@ import threading
 
 import numpy as np
 import pytest
-
 from facemotion_runtime import FaceMotion, helper_threads
 from facemotion_runtime.helper_threads import HelperPool, allowed_cpus, current_cpu
 
