@@ -14,12 +14,15 @@ from .measure import _child
 
 
 def transition_child(models: Path, threads: int, repeats: int, legacy_pools: bool = False,
-                     decoder: str | None = None, pause_s: float | None = None, warmup: int | None = None) -> dict:
+                     decoder: str | None = None, pause_s: float | None = None, warmup: int | None = None,
+                     os_placement: bool = False) -> dict:
     """One configuration in a fresh process; ``pause_s`` (default: the child's 50 ms) before each timed call,
-    0 for back-to-back calls; ``warmup`` untimed calls first (default: the child's 2)."""
+    0 for back-to-back calls; ``warmup`` untimed calls first (default: the child's 2); ``os_placement``: helper
+    threads where the OS puts them (:mod:`facemotion_runtime.helper_threads` off)."""
     args = ["transition", "--models", str(models), "--threads", str(threads), "--repeats", str(repeats)]
     args += [] if pause_s is None else ["--pause-s", str(pause_s)]
     args += [] if warmup is None else ["--warmup", str(warmup)]
+    args += ["--os-placement"] if os_placement else []
     return _child(args + (["--legacy-pools"] if legacy_pools else []) + (["--decoder", decoder] if decoder else []))
 
 
@@ -48,13 +51,19 @@ def kind_transitions(models: Path, thread_counts: list[int], repeats: int) -> di
 def isolated_transitions(bundles: dict[str, Path], thread_counts: list[int], repeats: int,
                          legacy: Path | None = None) -> dict:
     """``{graph: {threads: child result}}`` for each models folder in ``bundles``; with ``legacy``, also that
-    folder with the pre-issue-13 intra-op pools (``"legacy_pools"``)."""
+    folder with the pre-issue-13 intra-op pools (``"legacy_pools"``) and with the helper threads where the OS
+    puts them (``"os_placement"``, the runtime before :mod:`facemotion_runtime.helper_threads`), each
+    configuration's process run right after the shipped one's."""
     out: dict = {}
     for graph, models in bundles.items():
         out[graph] = {str(t): transition_child(models, t, repeats) for t in thread_counts}
     if legacy is not None:
+        out["os_placement"] = {str(t): transition_child(legacy, t, repeats, os_placement=True) for t in thread_counts}
         out["legacy_pools"] = {str(t): transition_child(legacy, t, repeats, legacy_pools=True) for t in thread_counts}
     return out
+
+
+BASELINES = ("legacy_pools", "os_placement")  # rows of isolated_transitions that are not a graph
 
 
 B2B_WARMUP, B2B_REPEATS = 20, 40

@@ -50,7 +50,9 @@ def threads_section(r: dict) -> list[str]:
          "`shipped` = the models folder as shipped, `fused` = the same weights with the decoder as "
          "`export.fused_graph`, `fused_small` (procedural face) = the smaller S2D-Dec of "
          "`docs/performance_small_model.md` as `export.fused_graph`, `legacy_pools` = the shipped folder with the sessions as they were before issue 13 "
-         f"(generator and decoder each with an intra-op pool of `threads` workers, decoder runs one after the other). "
+         f"(generator and decoder each with an intra-op pool of `threads` workers, decoder runs one after the other), "
+         "`os_placement` = the shipped folder with the helper threads where the OS puts them (no "
+         "`facemotion_runtime.helper_threads` placement). "
          f"The default thread count here is {cpus} (the CPUs this process may use).", "",
          "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
          "|---|---|" + "---|" * cpus]
@@ -73,20 +75,29 @@ def threads_section(r: dict) -> list[str]:
             L.append(f"| {face} | {rows['graph']} | " + " | ".join(cells) + " |")
     sp = r["threads_speedup_by_graph"]
     b2b, ie = r.get("back_to_back") or {}, r.get("idle_effect") or {}
-    tt = ie.get("two_threads") or {}
+    tt, tp = ie.get("two_threads") or {}, ie.get("two_threads_placed") or {}
     L += ["", f"`threads_speedup` (bundled face as shipped, {cpus} threads vs 1, back-to-back calls in a fresh "
           f"process per thread count, the faster of two interleaved rounds): **{_f(r['threads_speedup'], 2)}x** ("
           + ", ".join(f"{t} thread(s) {_f(v['median_ms'])} ms wall / {_f(v['cpu_ms'])} ms CPU" for t, v in b2b.items())
           + f"); after an idle pause of 50 ms before each call (the table above): "
-          f"**{_f(r.get('threads_speedup_after_idle', float('nan')), 2)}x**. The two regimes differ because the "
-          "machine itself changes after idle (`idle_effect`, same run): two threads hashing in-cache data (no "
-          f"memory traffic, no GIL) ran {_f(tt.get('back_to_back', {}).get('parallel_speedup', float('nan')), 2)}x "
-          f"as fast as one back-to-back but {_f(tt.get('after_idle', {}).get('parallel_speedup', float('nan')), 2)}x "
-          f"after a 50 ms sleep (tasks of {_f(tt.get('back_to_back', {}).get('one_ms', float('nan')))} ms): this "
-          "virtual machine's idle vCPU is parked by the host and comes back some milliseconds after work starts, "
-          "which is most of a 30-frame transition; memory is also colder after the pause (a numpy pass over 7 MB "
+          f"**{_f(r.get('threads_speedup_after_idle', float('nan')), 2)}x** "
+          f"({_f(r.get('threads_speedup_after_idle_os_placement', float('nan')), 2)}x with the helper threads where "
+          "the OS puts them, the `os_placement` rows; the placement makes the default after idle "
+          f"{_f(r.get('placement_gain_after_idle', float('nan')), 2)}x faster). Why placement matters here "
+          "(`idle_effect`, same run): two threads hashing in-cache data (no memory traffic, no GIL) ran "
+          f"{_f(tt.get('back_to_back', {}).get('parallel_speedup', float('nan')), 2)}x as fast as one back-to-back "
+          f"but {_f(tt.get('after_idle', {}).get('parallel_speedup', float('nan')), 2)}x after a 50 ms sleep (tasks "
+          f"of {_f(tt.get('back_to_back', {}).get('one_ms', float('nan')))} ms): after an idle pause this virtual "
+          "machine's kernel wakes a thread on the CPU of the thread that woke it and moves it only milliseconds "
+          "later (`sched_getcpu` in both threads reads the same CPU), and so does a caller waiting for the GIL a "
+          "helper holds. With the runtime's placement (`facemotion_runtime.helper_threads`: inside a parallel "
+          "call the caller stays on its CPU and the pool's threads are kept off it; the caller's mask is given "
+          "back after the call) the same pair ran "
+          f"{_f(tp.get('back_to_back', {}).get('parallel_speedup', float('nan')), 2)}x back-to-back and "
+          f"{_f(tp.get('after_idle', {}).get('parallel_speedup', float('nan')), 2)}x after the sleep. What is left "
+          "after idle is colder memory (a numpy pass over 7 MB "
           f"took {_f(ie.get('memory_pass', {}).get('ratio', float('nan')), 2)}x as long, a pure-CPU loop "
-          f"{_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x). "
+          f"{_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x) and the serial part of a call. "
           "Work that no worker has started when the calling thread is done (a helper still queued, the weights' "
           "solve) is done by the calling thread (`OnnxModel.run_tasks`, `OnnxModel.claim`), so a parked core makes "
           "a call no slower than one thread would be, not slower than that. Back-to-back is what a "

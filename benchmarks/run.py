@@ -99,6 +99,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
 
     from .flops import decoder_flops_per_frame
     from .isolated import (
+        BASELINES,
         back_to_back,
         decoder_kinds,
         default_kind,
@@ -162,7 +163,7 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     by_face = {}
     for role, st in roles.items():
         iso = out["isolated"][st.face.name]
-        best = min((g for g in iso if g != "legacy_pools"), key=lambda g: iso[g]["1"]["median_ms"])
+        best = min((g for g in iso if g not in BASELINES), key=lambda g: iso[g]["1"]["median_ms"])
         # the bundled face: its bundle as it ships (its default decoder kind); the S2D-Dec faces: the graph
         # export.export_decoder writes today (``fused``)
         # (the procedural face: its smaller S2D-Dec where built, the full-size one beside it)
@@ -190,6 +191,11 @@ def _isolated_and_floors(roles: dict, main, quick: bool, reps: int, peak: dict, 
     out["threads_speedup_worst"] = min(ship["1"]["median_ms"] / ship[str(t)]["median_ms"] for t in counts)
     out["threads_speedup_after_idle"] = idle["1"]["median_ms"] / idle[str(max(counts))]["median_ms"]
     out["threads_speedup_after_idle_worst"] = min(idle["1"]["median_ms"] / idle[str(t)]["median_ms"] for t in counts)
+    os_idle = out["isolated"][main.face.name].get("os_placement")
+    if os_idle:  # the same after-idle rows with the helper threads where the OS puts them (same run)
+        top = str(max(counts))
+        out["threads_speedup_after_idle_os_placement"] = os_idle["1"]["median_ms"] / os_idle[top]["median_ms"]
+        out["placement_gain_after_idle"] = os_idle[top]["median_ms"] / idle[top]["median_ms"]
     out["speedup_vs_torch_same_decoder"] = out["peers"][main.face.name]["torch_eager_over_shipped_graph"]
     out["bandwidth_floor_fraction"] = {g: v["bandwidth_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
     out["sgemm_floor_fraction"] = {g: v["sgemm_floor_fraction"] for g, v in out["floors"][main.face.name].items()}
