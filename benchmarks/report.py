@@ -106,8 +106,8 @@ def write_report(r: dict, md: Path, img: Path) -> Path:
     L += [f"- **{f['name']}** ({f['vertices']:,} vertices): {f['note']}" for f in r["faces"]]
     L += ["", "## Goals", "", "| goal | target | measured | met |", "|---|---|---|---|"]
     for k, g in r["goals"].items():
-        met = "n/a" if g["met"] is None else ("yes" if g["met"] else "**no**")
-        L.append(f"| {k} | {g['goal']} | {_f(g['value'], 2)} | {met} |")
+        met = "reported" if g.get("reported") else "n/a" if g["met"] is None else ("yes" if g["met"] else "**no**")
+        L.append(f"| {k} | {'-' if g['goal'] is None else g['goal']} | {_f(g['value'], 2)} | {met} |")
     L += ["", "## One 30-frame transition, end to end", "",
           "`api` = `FaceMotion.generate([a, b])` (generator, SRVF integration, decoder, displacement, Sequence); "
           "`ort_stages` = the same stages on the ONNX files; `torch_eager` = the torch generator + the same numpy "

@@ -36,7 +36,7 @@ GOALS = {"transition_ms_1_thread": 15.0, "transition_ms_default": 10.0, "ict_tra
          "transition_ms_1_thread_back_to_back": 15.0, "transition_ms_default_back_to_back": 10.0,
          "ict_transition_ms_1_thread_back_to_back": 50.0,
          "threads_speedup": 1.5, "threads_speedup_after_idle": 1.5,
-         "no_thread_count_slower_than_1": 1.0, "no_thread_count_slower_after_idle": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5, "peak_rss_mb": 200.0,
+         "no_thread_count_slower_than_1": 1.0, "no_thread_count_slower_after_idle": 1.0, "speedup_vs_torch": 5.0, "cold_start_s": 0.5,
          "peak_rss_stream_3000_mb": 200.0, "wheel_mb": 20.0, "rss_growth_mb_stream": 10.0}
 
 
@@ -78,7 +78,8 @@ def _goals(r: dict) -> dict:
     if st is not None:
         check("peak_rss_stream_3000_mb", st, st < GOALS["peak_rss_stream_3000_mb"])
     check("cold_start_s", r["cold_start_s"], r["cold_start_s"] < GOALS["cold_start_s"])
-    check("peak_rss_mb", r["peak_rss_mb"], r["peak_rss_mb"] < GOALS["peak_rss_mb"])
+    # the in-memory peak (610 frames held by ``generate``) is reported, not a goal (issue 13, goal 5)
+    g["peak_rss_mb"] = {"goal": None, "value": r["peak_rss_mb"], "met": None, "reported": True}
     w = r["wheel_mb"]
     check("wheel_mb", w, None if w is None else w < GOALS["wheel_mb"])
     gr = r["rss_growth_mb_stream"]
