@@ -1,9 +1,10 @@
 """What an idle pause does to the next call on this machine: a memory pass, a pure-CPU loop, and two threads
 working at once (each timed back-to-back and after a sleep: the regimes of
-:func:`benchmarks.isolated.back_to_back` and the paused rows). On a virtual machine whose idle vCPU is
-parked by the host, the second core comes back some milliseconds after the work starts: the pair's
-parallel speed-up is the number that shows it. ``two_threads_placed`` repeats it with the runtime's thread
-placement (:mod:`facemotion_runtime.helper_threads`): the same machine, the threads kept on separate CPUs.
+:func:`benchmarks.isolated.back_to_back` and the paused rows). After an idle pause this virtual machine's
+kernel wakes a thread on the CPU of the thread that woke it and moves it only milliseconds later: the
+pair's parallel speed-up is the number that shows it. ``two_threads_placed`` repeats it with the runtime's
+thread placement (:mod:`facemotion_runtime.helper_threads`): the same machine, the threads kept on
+separate CPUs.
 
 ``python -m benchmarks.idle_effect`` prints the medians (ms); :mod:`benchmarks.run` stores them as
 ``idle_effect`` in ``docs/results/performance.json``.

@@ -66,20 +66,21 @@ def isolated_transitions(bundles: dict[str, Path], thread_counts: list[int], rep
 BASELINES = ("legacy_pools", "os_placement")  # rows of isolated_transitions that are not a graph
 
 
-B2B_WARMUP, B2B_REPEATS = 20, 40
+B2B_WARMUP, B2B_REPEATS, B2B_ROUNDS = 20, 40, 3
 
 
 def back_to_back(models: Path, thread_counts: list[int], repeats: int) -> dict:
     """``{threads: child result}`` of back-to-back calls (no pause: a stream, a batch or a busy server, caches
-    warm), one fresh process per thread count, interleaved with the other thread counts' processes twice and
-    the faster median of each kept (the shared machine's drift hits each count alike). Each process makes
+    warm), one fresh process per thread count, interleaved with the other thread counts' processes
+    :data:`B2B_ROUNDS` times and the fastest median of each kept (the shared machine's drift hits each count
+    alike; one round's 2-thread median ranged 5.3-6.7 ms on the bundled face). Each process makes
     :data:`B2B_WARMUP` untimed calls first and times at least :data:`B2B_REPEATS`: a pool's second thread takes
     some 10-20 back-to-back calls to settle (its first calls run up to 2x slower), which is not what a stream
     sees."""
     reps = max(int(repeats), B2B_REPEATS)
     runs = [{str(t): transition_child(models, t, reps, pause_s=0.0, warmup=B2B_WARMUP) for t in thread_counts}
-            for _ in range(2)]
-    return {t: min((r[t] for r in runs), key=lambda r: r["median_ms"]) for t in runs[0]}
+            for _ in range(B2B_ROUNDS)]
+    return {t: {**min((r[t] for r in runs), key=lambda r: r["median_ms"]), "rounds": B2B_ROUNDS} for t in runs[0]}
 
 
 def speedups(iso: dict) -> dict:

@@ -41,6 +41,11 @@ def warm_of(by_face: dict) -> str:
     return str(_b2b_row(by_face).get("warmup", 2))
 
 
+def _rounds(by_face: dict) -> str:
+    """Interleaved rounds of the back-to-back rows (as measured; 2 before the count was recorded)."""
+    return str(_b2b_row(by_face).get("rounds", 2))
+
+
 def threads_section(r: dict) -> list[str]:
     cpus = r["default_threads"]
     L = ["## Threads", "",
@@ -64,7 +69,7 @@ def threads_section(r: dict) -> list[str]:
     by_face = r.get("back_to_back_by_face") or {}
     if by_face:
         L += ["", "The same, back-to-back (no pause before a call: a stream, a batch, a busy server), each face's "
-              "reported graph, the faster of two interleaved rounds of fresh processes, each timing "
+              f"reported graph, the fastest of {_rounds(by_face)} interleaved rounds of fresh processes, each timing "
               f"{rows_of(by_face)} calls after {warm_of(by_face)} untimed ones (a pool's second thread runs its first "
               "10-20 back-to-back calls up to 2x slower before it settles); the `*_back_to_back` goals read these:", "",
               "| face | graph | " + " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in range(1, cpus + 1)) + " |",
@@ -77,7 +82,7 @@ def threads_section(r: dict) -> list[str]:
     b2b, ie = r.get("back_to_back") or {}, r.get("idle_effect") or {}
     tt, tp = ie.get("two_threads") or {}, ie.get("two_threads_placed") or {}
     L += ["", f"`threads_speedup` (bundled face as shipped, {cpus} threads vs 1, back-to-back calls in a fresh "
-          f"process per thread count, the faster of two interleaved rounds): **{_f(r['threads_speedup'], 2)}x** ("
+          f"process per thread count, the fastest of {_rounds(by_face)} interleaved rounds): **{_f(r['threads_speedup'], 2)}x** ("
           + ", ".join(f"{t} thread(s) {_f(v['median_ms'])} ms wall / {_f(v['cpu_ms'])} ms CPU" for t, v in b2b.items())
           + f"); after an idle pause of 50 ms before each call (the table above): "
           f"**{_f(r.get('threads_speedup_after_idle', float('nan')), 2)}x** "
@@ -99,8 +104,8 @@ def threads_section(r: dict) -> list[str]:
           f"took {_f(ie.get('memory_pass', {}).get('ratio', float('nan')), 2)}x as long, a pure-CPU loop "
           f"{_f(ie.get('cpu_loop', {}).get('ratio', float('nan')), 2)}x) and the serial part of a call. "
           "Work that no worker has started when the calling thread is done (a helper still queued, the weights' "
-          "solve) is done by the calling thread (`OnnxModel.run_tasks`, `OnnxModel.claim`), so a parked core makes "
-          "a call no slower than one thread would be, not slower than that. Back-to-back is what a "
+          "solve) is done by the calling thread (`OnnxModel.run_tasks`, `OnnxModel.claim`), so a helper that starts "
+          "late makes a call no slower than one thread would be. Back-to-back is what a "
           "stream (`generate_to`), a batch or a busy server sees; after-idle is one interactive call. "
           "Per graph and thread count (after idle): " + "; ".join(
               f"{face}/{g}: " + ", ".join(f"{t}: {_f(v, 2)}x" for t, v in rows.items())

@@ -246,8 +246,8 @@ class OnnxModel:
     @staticmethod
     def claim(future: Future[T], fn: Callable[[], T]) -> T:
         """The result of ``future`` (from :meth:`submit` of ``fn``), or ``fn()`` on the caller's thread when no
-        worker has started it yet: a worker whose core is parked (an idle virtual CPU comes back milliseconds
-        late) never holds the caller up, so no thread count is slower than one."""
+        worker has started it yet: a worker that starts late (its CPU busy or waking up) never holds the caller
+        up, so no thread count is slower than one."""
         return fn() if future.cancel() else future.result()
 
     def _executor(self) -> HelperPool:

@@ -12,6 +12,9 @@ Three measurements per rig, all with the evaluation's 200-tree classifier, pairs
   keeps that share of the start offset at the end (``x + ((1 - t) + beta t) (P_a - x_0)``): ``beta = 1``
   is the runtime's convention, ``beta = 0`` a generator whose ends keep each subject's own apex. The
   largest classification / diversity a generator can score under each convention.
+* **Perfect generator, composed** (``perfect_generator_composed``): real training motions of each pair
+  (:func:`replay_generator`) composed by the runtime into the evaluation's 3- and 10-transition
+  sequences and scored as the drift goal scores a generator (``composed_ratio_3``, ``composed_ratio_10``).
 * **Truncation** (``psi``): a trained generator with its noise scaled by ``psi`` (BigGAN's trick).
 * **End clipping** (``q``): the same generator with each transition's end pulled into the ``q``-quantile
   ball of the real ends of its end label (played from the prototype), spread linearly over the transition.
@@ -29,11 +32,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from facemotion_runtime.compose import GeneratorFn
 
 from . import metrics
 from .baselines import pair_baselines
 from .evaldata import EvalData, displacements, rig_data
-from .evaluate import REPO, cache_root, eval_pairs, pair_tracks
+from .drift import drift_stats, standalone_error
+from .evaluate import REPO, by_transition, cache_root, composed_error, eval_pairs, pair_tracks
 from .generate import torch_callable
 from .train import load_checkpoint, load_generator
 
@@ -70,6 +75,50 @@ def perfect_generator(data: EvalData, rf, pairs: list[tuple[int, int]], real_div
         every = from_prototype(alld, alls, protos, beta)
         div = float(np.nanmean([metrics.mean_pairwise(every[(alls == a) & (alle == b)]) * scale for a, b in pairs]))
         out[str(beta)] = {"classification": acc, "diversity_ratio": div / real_div}
+    return out
+
+
+def replay_generator(train) -> GeneratorFn:
+    """A generator callable (runtime contract) that returns real training motions: for each row, one of the
+    training transitions of its ``(start, end)`` pair (unit SRVF and amplitude), picked by the row's noise.
+
+    Composed by the runtime (:func:`facemotion_runtime.compose.compose`), it is the perfect generator of the
+    drift check: whatever its composed error does over a sequence, a generator that reproduces the training
+    distribution exactly does too."""
+    L = len(train.labels)
+    pair = np.asarray(train.start) * L + np.asarray(train.end)
+    order = np.argsort(pair, kind="stable")
+    first = np.searchsorted(pair[order], np.arange(L * L))
+    count = np.searchsorted(pair[order], np.arange(L * L), side="right") - first
+    unit, amp = np.asarray(train.unit, np.float32), np.asarray(train.amplitude, np.float32)
+
+    def gen(z: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.asarray(s, np.int64) * L + np.asarray(e, np.int64)
+        if np.any(count[k] == 0):
+            raise ValueError("a label pair without training transitions cannot be replayed")
+        pick = (np.abs(np.asarray(z, np.float64)[:, 0]) * 1e6).astype(np.int64) % count[k]
+        rows = order[first[k] + pick]
+        return unit[rows], amp[rows]
+
+    return gen
+
+
+def composed_ceiling(data: EvalData, samples: int = SAMPLES, seed: int = 0) -> dict:
+    """The drift numbers of :mod:`training.gan.evaluate` (``composed_ratio_3``, ``composed_ratio_10`` and the
+    composed-vs-alone statistics of :mod:`training.gan.drift`) for :func:`replay_generator`, same sequences,
+    seeds and runtime composition as the evaluation."""
+    labels, protos, scale = data.train.labels, data.train.prototypes, data.train.neutral_scale_mm
+    gen = replay_generator(data.train)
+    out = {}
+    for key, seqs, off in (("3", data.composed, 5000), ("10", data.composed_long, 7000)):
+        if not seqs:
+            continue
+        comp = by_transition(composed_error(gen, seqs, labels, protos, seed * 100000 + off, samples, scale))
+        alone = by_transition(standalone_error(gen, seqs, labels, protos, seed * 100000 + off, samples, scale, True))
+        out[f"composed_ratio_{key}"] = comp[-1] / comp[0]
+        out[f"composed_error_by_transition_{key}_mm"] = comp
+        out[f"alone_error_by_transition_{key}_mm"] = alone
+        out[f"drift_{key}"] = drift_stats(comp, alone)
     return out
 
 
@@ -120,7 +169,8 @@ def run_rig(rig: str, generator: Path | None) -> dict:
                                 0, trees=200)
     pairs = eval_pairs(L)
     real_div = pair_baselines(data, pairs, scale)["diversity_real_mm"]
-    rec = {"diversity_real_mm": real_div, "perfect_generator_beta": perfect_generator(data, rf, pairs, real_div)}
+    rec = {"diversity_real_mm": real_div, "perfect_generator_beta": perfect_generator(data, rf, pairs, real_div),
+           "perfect_generator_composed": composed_ceiling(data)}
     if generator is not None:
         rec["generator"] = generator_tradeoffs(data, rf, pairs, real_div, generator)
     rec["wall_s"] = round(time.perf_counter() - t0, 1)
