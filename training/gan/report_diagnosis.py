@@ -235,6 +235,7 @@ def ceilings_section(ceil: dict, name: str) -> list[str]:
         for beta, v in r["perfect_generator_beta"].items():
             out.append(f"| {rig} | {beta} | {_f(v['classification'], 3)} | {_f(v['diversity_ratio'], 3)} |")
     out.append("")
+    out += composed_ceiling_lines(rigs)
     gens = [(rig, r["generator"]) for rig, r in rigs.items() if "generator" in r]
     if gens:
         out += ["**A trained generator, traded**: its noise scaled by `psi` (truncation), or each transition's end "
@@ -256,6 +257,35 @@ def ceilings_section(ceil: dict, name: str) -> list[str]:
         else:
             out.append(f"* **{rig}**: no `psi` measured reads 95 % (at most {_f(max(v['classification'] for v in g['truncation_psi'].values()), 3)}).")
     return out + [""]
+
+
+def composed_ceiling_lines(rigs: dict) -> list[str]:
+    """The drift goal scored on the perfect generator (real training motions composed by the runtime)."""
+    rows = [(rig, r["perfect_generator_composed"]) for rig, r in rigs.items() if r.get("perfect_generator_composed")]
+    if not rows:
+        return []
+    out = ["**Perfect generator, composed**: real training motions of each pair (`ceilings.replay_generator`) "
+           "composed by the runtime into the evaluation's sequences of the held-out subjects and scored as the "
+           "drift goal scores a generator: error of the last transition over the first (goal <= 1.1), and the "
+           "same transitions each played alone from their ground-truth start (`composed / alone`: 1 for the "
+           "first transition by construction).", "",
+           "| rig | composed_ratio_3 | composed_ratio_10 | error by transition, 10 (mm) | composed / alone, 10 |",
+           "|---|---|---|---|---|"]
+    for rig, c in rows:
+        d10 = c.get("drift_10", {})
+        out.append(f"| {rig} | {_f(c.get('composed_ratio_3'), 3)} | {_f(c.get('composed_ratio_10'), 3)} | "
+                   + ", ".join(_f(x, 2) for x in c.get("composed_error_by_transition_10_mm", [])) + " | "
+                   + ", ".join(_f(x, 2) for x in d10.get("composed_to_alone", [])) + " |")
+    return out + ["", _COMPOSED_READING, ""]
+
+
+_COMPOSED_READING = """\
+Reading: the drift goal compares two different label pairs, and the first transition is the only one that
+starts on the subject's true frame (neutral); every later one starts on an end that carries no subject's own
+apex. A generator that reproduced the training motions exactly pays that once, at the second transition
+(`composed / alone` jumps there and then stays level: no divergence), and its `composed_ratio_10` is what the
+last pair's difficulty and that one-off step make it. Where this ceiling is above 1.1, no generator meets the
+goal as defined on these sequences; the label-matched reading is `composed / alone` from the second transition on."""
 
 
 _CEILINGS_READING = """\

@@ -54,6 +54,8 @@ VARIANTS = {
     "nearest8_slow": {"rec_samples": 8, "lr": 1e-4},
     # v8 (from nearest8_slow@1000): a fifth of that again (annealing)
     "nearest8_anneal": {"rec_samples": 8, "lr": 2e-5},
+    # v9 (from v8@1000, ict): the L1 to the nearest of 4 samples (fidelity over spread) at the annealed rate
+    "nearest4_anneal": {"rec_samples": 4, "lr": 2e-5},
 }
 
 
