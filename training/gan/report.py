@@ -145,6 +145,31 @@ def _goals(results: dict) -> list[str]:
     return out
 
 
+def _perfect_rows(results: dict, ceilings: dict | None) -> list[str]:
+    """The same goals scored on real motions instead of a generator (the bounds of ``training.gan.ceilings``)."""
+    rigs = (ceilings or {}).get("rigs", {})
+    rows = []
+    for rig, r in results.items():
+        c = rigs.get(rig)
+        if not c or "skipped" in r:
+            continue
+        perfect = c.get("perfect_generator_beta", {}).get("1.0", {})
+        comp = c.get("perfect_generator_composed", {})
+        rows.append(f"| {rig} | {_f(perfect.get('diversity_ratio'), 3)} | "
+                    f"{_f((r.get('goals') or r).get('specificity_training_replay_ratio'), 3)} | {_f(perfect.get('classification'), 3)} | "
+                    f"{_f(comp.get('composed_ratio_3'), 3)} | {_f(comp.get('composed_ratio_10'), 3)} |")
+    if not rows:
+        return []
+    return ["", "What the same goals read on real motions instead of a generator (`python -m training.gan.ceilings`, "
+            f"`{ceilings.get('_json', 'docs/results/gan_ceilings.json')}`; specificity from this evaluation's "
+            "training replay): the real transitions of each pair played as the runtime plays a generated one "
+            "(diversity, classification: `beta` 1 below; composed: `ceilings.replay_generator`), and the training "
+            "transitions as the samples of the specificity metric. A goal this row misses cannot be met by any "
+            "generator, however good, as the goal is defined.", "",
+            "| rig | diversity_ratio | specificity_ratio | classification_mean | composed_ratio_3 | composed_ratio_10 |",
+            "|---|---|---|---|---|---|"] + rows
+
+
 def _drift_table(results: dict) -> list[str]:
     out = ["| rig | composition | error per transition, 3 transitions (mm) | last/first | "
            "error per transition, 10 transitions (mm) | last/first |", "|---|---|---|---|---|---|"]
@@ -233,6 +258,7 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                          f"{_f(r['specificity_real_mm'])} | {_f(m['diversity_mm'])} | {_f(r['diversity_real_mm'])} | "
                          f"{comp} |")
     lines += _goals(results)
+    lines += _perfect_rows(results, ceilings)
     if before:
         ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in before.values() if "skipped" not in r)
         lines += ["", "The generators before issue 14's training change (the paper's loss, 2,200 iterations: "
