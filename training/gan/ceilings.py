@@ -36,8 +36,8 @@ from facemotion_runtime.compose import GeneratorFn
 
 from . import metrics
 from .baselines import pair_baselines
-from .evaldata import EvalData, displacements, rig_data
 from .drift import drift_stats, standalone_error
+from .evaldata import EvalData, displacements, rig_data
 from .evaluate import REPO, by_transition, cache_root, composed_error, eval_pairs, pair_tracks
 from .generate import torch_callable
 from .train import load_checkpoint, load_generator

@@ -183,6 +183,14 @@ def _later_reading(sweeps: dict) -> list[str]:
         if v2 and (slow or anneal):
             out.append(f"* **{rig}**, from the v2 generator ({pick(v2)}): " + "; ".join(
                 f"`{k}` {pick(r)}" for k, r in slow + anneal) + " (v7: lr 1e-4; v8: then lr 2e-5).")
+        v9 = [(k, r) for f, sw in sorted(sweeps.items()) if f.startswith("docs/results/gan_sweep_v9_")
+              and f.endswith(f"_{rig}.json") for k, r in sw["runs"].items()]
+        if v9:
+            base = next((r for k, r in v9 if k == "base"), None)
+            runs = [(k, r) for k, r in v9 if k != "base"]
+            out.append(f"* **{rig}**, 1,000 more iterations from the v8 generator{f' ({pick(base)})' if base else ''}: "
+                       + "; ".join(f"`{k}` {pick(r)}" for k, r in runs)
+                       + " (v9: the same loss again, and the L1 to the nearest of 4 samples; lr 2e-5): the plateau.")
     if not out:
         return []
     return ["v5 (`--amp-from-motion`), v6 (`--critic-sees-end`): misread samples are mostly the right start and a "
