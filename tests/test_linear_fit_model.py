@@ -114,33 +114,3 @@ def test_weights_solve_runs_beside_the_blocks_and_its_worker_joins_them(bundled)
     assert len(seen["blocks"]) == 2 and seen["solve"] and threading.get_ident() not in seen["solve"]
     assert seen["solve"] <= seen["blocks"]
     assert np.array_equal(seq.vertices, bundled.generate(["neutral", "mouth_open"], seed=0).vertices)
-
-
-@pytest.mark.parametrize("bad, message", [(np.nan, "NaN or inf"), (3e7, "a coordinate of 3e"), (-np.inf, "NaN or inf")])
-def test_a_block_that_comes_out_non_finite_or_absurd_is_refused_by_its_worker(bad, message):
-    from facemotion_runtime.errors import ModelError
-
-    shapes, spread, c, x, base = _problem(5)
-    shapes[:, 3 * 1500] = 0.0
-    base[1500, 0] = bad  # one vertex of the second block
-    for workers in (1, 2):
-        with pytest.raises(ModelError, match=f"linear_landmark_fit.onnx produced {message}"):
-            LinearFitModel(shapes, spread, workers=workers)(c, x, base.reshape(-1))
-
-
-def test_the_bundled_default_frames_skip_the_sequence_pass_that_other_kinds_make(monkeypatch):
-    from facemotion_runtime import FaceMotion, sequence
-
-    calls = []
-    real = sequence.check_vertices
-    monkeypatch.setattr(sequence, "check_vertices", lambda v, where: calls.append(where) or real(v, where))
-    fm = FaceMotion.load(threads=2)
-    assert fm.decoder.kind == "linear" and fm.decoder.checks_frames
-    seq = fm.generate(fm.labels[:3], seed=1)
-    assert calls == [] and np.isfinite(seq.vertices).all()
-    rig = FaceMotion.load(threads=2, decoder="rig")
-    assert not rig.decoder.checks_frames
-    rig.generate(fm.labels[:2], seed=1)
-    assert calls == ["sequence"]  # the rig kind's one chunk is checked by Sequence itself
-    with pytest.raises(Exception, match="NaN"):
-        sequence.Sequence(np.full((1, 3, 3), np.nan, np.float32), np.array([[0, 1, 2]]), np.array([0]))

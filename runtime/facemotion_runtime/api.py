@@ -221,8 +221,7 @@ class FaceMotion:
             v, weights = self.decoder.decode_onto(neutral.vertices, ld, self.decode_chunk)
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
-                           blendshapes=weights, uv=getattr(fitted, "uv", None),
-                           checked=fitted is None and self.decoder.checks_frames)
+                           blendshapes=weights, uv=getattr(fitted, "uv", None))
             del v, weights  # a chunk the consumer dropped is freed before the next is decoded
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:

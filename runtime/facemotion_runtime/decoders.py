@@ -69,9 +69,6 @@ class Decoder:
     """Base of the three kinds: ``kind``, :meth:`decode`, :meth:`blendshapes`."""
 
     kind = ""
-    #: :meth:`decode_onto` returns frames already checked finite and in range (:class:`~.sequence.Sequence`
-    #: then skips its own pass over them)
-    checks_frames = False
 
     def __init__(self, rig: ArkitRig | None, landmarks: np.ndarray, settings: dict | None = None,
                  landmark_fit: LandmarkFit | None = None, laplacian: MeshLaplacian | None = None):
@@ -221,11 +218,6 @@ class LinearDecoder(Decoder):
         #: ``threads`` workers (:class:`~.linear_fit_model.LinearFitModel`; set by :func:`open_decoder`;
         #: None: numpy, the benchmark's old-behaviour check)
         self.fused: LinearFitModel | None = None
-
-    @property
-    def checks_frames(self) -> bool:
-        """True when :meth:`decode_onto` returns frames its workers have checked finite and in range."""
-        return self.fused is not None and self.landmark_fit is not None
 
     def coefficients(self, landmark_displacement: np.ndarray) -> np.ndarray:
         d = np.asarray(landmark_displacement, np.float32)

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ModelError
-from .mesh_io import MAX_COORDINATE, coordinate_peak
 from .onnx_matmul import BytesModel
 from .onnx_proto import int64_tensor, model_bytes, node, value_info
 
@@ -75,28 +73,19 @@ class LinearFitModel:
 
     def __call__(self, c: np.ndarray, x: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
         """Frames (T, 3N) float32 of coefficients ``c`` (T, S), landmark displacements ``x`` (T, K, 3) and
-        ``offset`` (3N,) (None: zeros, the displacements themselves). Each block is checked finite and within
-        :data:`~.mesh_io.MAX_COORDINATE` by the worker that wrote it (:class:`ModelError` otherwise), so the
-        output needs no second pass (:attr:`~.sequence.Sequence` ``checked``)."""
+        ``offset`` (3N,) (None: zeros, the displacements themselves)."""
         c = np.ascontiguousarray(np.atleast_2d(c), dtype=np.float32)
         xt = np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 2, 1))  # (T, 3, K)
         add = self._zeros if offset is None else np.asarray(offset, np.float32).reshape(-1)
         out = np.empty((len(c), 3 * self.num_vertices), np.float32)
         if not len(c):
             return out
-        peaks = np.zeros(len(self.vertices))
 
         def task(i: int) -> None:
             v = self.vertices[i]
             cols = slice(3 * v.start, 3 * v.stop)
             out[:, cols] = self.model.run(None, {"c": c, "x": xt, "shapes": self.shape_blocks[i],
                                                  "spread": self.spread_blocks[i], "offset": add[cols]})[0]
-            peaks[i] = coordinate_peak(out[:, cols])  # checked while the block is in this worker's cache
 
         self.model.run_tasks(task, len(self.vertices))
-        peak = float(peaks.max())
-        if not np.isfinite(peak) or peak > MAX_COORDINATE:
-            what = "NaN or inf" if not np.isfinite(peak) else f"a coordinate of {peak:.3g}"
-            raise ModelError(f"{self.model.path.name} produced {what} from finite inputs; reinstall "
-                             "facemotion-runtime or rebuild the models")
         return out

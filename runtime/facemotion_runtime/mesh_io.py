@@ -45,11 +45,6 @@ def faces_hash(faces: np.ndarray, num_vertices: int) -> str:
     return h.hexdigest()[:16]
 
 
-def coordinate_peak(values: np.ndarray) -> float:
-    """``max |x|`` over ``values``: NaN if one is NaN, inf if one is infinite (no temporary of their size)."""
-    return max(float(values.max()), -float(values.min()))
-
-
 def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
     """Reject vertex arrays that are not numeric (..., N, 3), N > 0, or that hold NaN/inf or absurd values.
 
@@ -60,7 +55,7 @@ def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
     v = np.asarray(vertices)
     if v.dtype.kind not in "iuf" or v.ndim < 2 or v.shape[-1] != 3 or v.shape[-2] == 0:
         raise MeshError(f"{where}: vertices must be numbers of shape (N, 3) with N > 0, got {v.dtype} {v.shape}")
-    peak = coordinate_peak(v)
+    peak = max(float(v.max()), -float(v.min()))  # NaN propagates; no temporary of v's size
     if not np.isfinite(peak):
         raise MeshError(f"{where}: vertices hold NaN or inf coordinates; fix or re-export the mesh")
     if peak > MAX_COORDINATE:
