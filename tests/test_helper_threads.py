@@ -73,6 +73,30 @@ def test_nested_blocks_pin_once_and_an_error_still_gives_the_mask_back(pool):
     assert _mask() == before
 
 
+def test_a_second_caller_inside_anothers_call_is_left_where_the_os_puts_it(pool):
+    before = _mask()
+    inside, release, seen = threading.Event(), threading.Event(), {}
+
+    def first() -> None:
+        with pool.placed():
+            seen["first"] = _mask()
+            inside.set()
+            release.wait(5)
+        seen["first_after"] = _mask()
+
+    t = threading.Thread(target=first)
+    t.start()
+    inside.wait(5)
+    with pool.placed():  # another thread's call holds the placement: this one pins nothing
+        seen["second"] = _mask()
+    release.set()
+    t.join(5)
+    assert len(seen["first"]) == 1 and seen["second"] == before
+    assert seen["first_after"] == before and _mask() == before
+    with pool.placed():  # and once it is over, the next call is placed again
+        assert len(_mask()) == 1
+
+
 def test_placement_off_leaves_every_mask_as_it_was(pool, monkeypatch):
     monkeypatch.setattr(helper_threads, "KEEP_OFF_CALLER", False)
     before = _mask()

@@ -7,10 +7,11 @@ whole of a short call the two "parallel" threads share one core, and two threads
 1.01x after a 50 ms sleep). The same happens to the caller itself each time it waits for the GIL that a
 helper holds: the helper wakes it, onto the helper's CPU.
 
-:class:`HelperPool` keeps its threads' affinity masks off the CPU the submitting thread runs on, read at
-each :meth:`HelperPool.submit` (``sched_getcpu``); the masks are rewritten only when that CPU changes, so
-a steady caller pays one cheap call per submit. Inside :meth:`HelperPool.placed` (one parallel call of
-the runtime) the caller's own thread also stays on its CPU; its mask is given back on the way out.
+:class:`HelperPool` keeps its threads' affinity masks off the CPU the submitting thread runs on for the
+duration of :meth:`HelperPool.placed` (one parallel call of the runtime; the CPU read with
+``sched_getcpu``), and the caller's own thread stays on that CPU meanwhile; its mask is given back on the
+way out. The helpers' masks are rewritten only when that CPU changes, so a steady caller pays three cheap
+system calls per call.
 
 The masks are only ever narrowed from the process's own (``os.sched_getaffinity`` at creation, so
 ``taskset`` and container limits are kept) and never to nothing. Where the platform has no
@@ -104,28 +105,40 @@ class HelperPool:
 
     @contextmanager
     def placed(self) -> Iterator[None]:
-        """For the block's duration: the caller's thread on the CPU it is on, this pool's threads off it
-        (nested blocks of one thread pin once; a no-op where placement is off or unavailable)."""
+        """For the block's duration: the caller's thread on the CPU it is on, this pool's threads off it.
+
+        One block holds the placement at a time in the process: a block entered while another thread's
+        block is open (two calls at once on one ``FaceMotion``) leaves every mask alone, so two callers are
+        never held on one CPU; nested blocks of one thread pin once. A no-op where placement is off or
+        unavailable."""
+        global _OWNER
         if not (self._placing and KEEP_OFF_CALLER) or getattr(_PINNED, "depth", 0):
             yield
             return
         cpu, before = current_cpu(), _affinity(0)
-        if cpu is None or before is None or cpu not in before:
+        with _OWNER_LOCK:
+            free = _OWNER is None
+            if free:
+                _OWNER = threading.get_ident()
+        if not free or cpu is None or before is None or cpu not in before:
+            if free:
+                with _OWNER_LOCK:
+                    _OWNER = None
             yield
             return
-        self._keep_off(cpu)
-        _set_affinity(0, frozenset({cpu}))
-        _PINNED.depth = 1
         try:
+            self._keep_off(cpu)
+            _set_affinity(0, frozenset({cpu}))
+            _PINNED.depth = 1
             yield
         finally:
             _PINNED.depth = 0
             _set_affinity(0, before)
+            with _OWNER_LOCK:
+                _OWNER = None
 
     def submit(self, fn: Callable[..., T], *args) -> Future[T]:
-        """Queue ``fn(*args)`` on a helper thread that is not on the caller's CPU."""
-        if self._placing and KEEP_OFF_CALLER:
-            self._keep_off(current_cpu())
+        """Queue ``fn(*args)`` on a helper thread (off the caller's CPU inside :meth:`placed`)."""
         return self._pool.submit(fn, *args)
 
     def shutdown(self, wait: bool = True) -> None:
@@ -133,6 +146,8 @@ class HelperPool:
 
 
 _PINNED = threading.local()  # depth of HelperPool.placed on this thread
+_OWNER: int | None = None  # the thread whose HelperPool.placed block holds the placement now
+_OWNER_LOCK = threading.Lock()
 
 
 def _affinity(tid: int) -> frozenset[int] | None:
