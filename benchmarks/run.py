@@ -53,7 +53,7 @@ def _goals(r: dict) -> dict:
     check("transition_ms_default", d, None if d is None else d <= GOALS["transition_ms_default"])
     if "ict" in by_face:
         check("ict_transition_ms_1_thread", by_face["ict"]["1"], by_face["ict"]["1"] <= GOALS["ict_transition_ms_1_thread"])
-    # the same faces and graphs back-to-back (calls in a stream: no idle pause for the host to park a vCPU in)
+    # the same faces and graphs back-to-back (calls in a stream: caches warm, no idle pause before a call)
     if "back_to_back_1" in proc:
         v = proc["back_to_back_1"]
         check("transition_ms_1_thread_back_to_back", v, v <= GOALS["transition_ms_1_thread_back_to_back"])
