@@ -12,8 +12,9 @@ notice ships in the bundle as ``LICENSE-ICT-FaceKit.txt``):
 2. S2D-Dec: ``training.s2d.train.train_s2d`` on its frames (cosine learning-rate decay over the epochs or
    the time budget, whichever ends first: it beat the paper's constant rate in the evaluation's Table 4);
 3. Motion3DGAN: ``training.data.augment.augment`` (real + geodesic-augmented transitions), then
-   ``training.gan.train.train`` (2,200 iterations), then three fine-tunes of 1,000 with the L1 to the nearest
-   of 8 samples at lr 5e-4, 1e-4 and 2e-5 (:data:`DIVERSE_STAGES`, ``--gan-diverse-iters``);
+   ``training.gan.train.train`` (2,200 iterations), 2,200 more of the same loss (:data:`LONGER_BASE`, a
+   fresh optimizer), then three fine-tunes of 1,000 with the L1 to the nearest of 8 samples at lr 5e-4, 1e-4
+   and 2e-5 (:data:`DIVERSE_STAGES`, ``--gan-diverse-iters``);
 4. export (``export.export_decoder`` / ``export.export_generator``), ``face.ply`` (the decoder's template
    neutral, mm); then the other decoder kinds (``export.build_kinds``: ``rig.npz``, ``linear.npz``, and the landmark
    fit ``landmark_fit.npz`` with S2D-Dec's smoothing steps, :mod:`export.landmark_fit`), every
@@ -78,6 +79,9 @@ def train_decoder(data, work: Path, epochs: int, minutes: float, frame_step: int
 #: issue 14's fine-tunes after the base run: the L1 to the nearest of 8 samples (diverse motions) at these
 #: learning rates, each from the previous one (docs/gan.md: the same recipe on held-out subjects)
 DIVERSE_STAGES = (5e-4, 1e-4, 2e-5)
+#: before them, the base run continued for as many iterations again with the paper's loss (lr 5e-4, seed + 2):
+#: on held-out subjects it lifted accuracy at the same diversity (docs/gan.md, v10)
+LONGER_BASE = {"lr": 5e-4, "seed_offset": 2}
 
 
 def train_generator(data, work: Path, iters: int, seed: int, threads: int, command: str,
@@ -88,8 +92,9 @@ def train_generator(data, work: Path, iters: int, seed: int, threads: int, comma
     from training.gan.train import TrainConfig, train
 
     torch.set_num_threads(threads)
-    stages = [work / "gan-diverse" / f"stage{k + 1}" / "final.pt" for k in range(len(DIVERSE_STAGES) if diverse_iters else 0)]
-    last = stages[-1] if stages else work / "gan" / "final.pt"
+    longer = work / "gan-stages" / "longer-base" / "final.pt"
+    stages = [work / "gan-stages" / f"diverse{k + 1}" / "final.pt" for k in range(len(DIVERSE_STAGES) if diverse_iters else 0)]
+    last = stages[-1] if stages else longer
     if reuse and last.is_file() and (work / "transitions.npz").is_file():
         return last, Transitions.load(work / "transitions.npz")
     if reuse and (work / "gan" / "final.pt").is_file() and (work / "transitions.npz").is_file():
@@ -102,6 +107,9 @@ def train_generator(data, work: Path, iters: int, seed: int, threads: int, comma
         # than a 2-core CPU gives in reasonable time; see docs/gan.md)
         cfg = TrainConfig(iters=iters, seed=seed, lr=5e-4, batch=64, ckpt_every=max(50, iters // 5))
         ckpt = train(trans_path, work / "gan", cfg, command=command)
+    cfg = TrainConfig(iters=iters, seed=seed + LONGER_BASE["seed_offset"], lr=LONGER_BASE["lr"], batch=64,
+                      ckpt_every=max(50, iters // 5), init=str(ckpt))
+    ckpt = train(trans_path, longer.parent, cfg, command=f"{command} (the base run continued, lr {cfg.lr:g})")
     for k, (lr, path) in enumerate(zip(DIVERSE_STAGES, stages)):
         cfg = TrainConfig(iters=diverse_iters, seed=seed + (k > 0), lr=lr, batch=64, rec_samples=8,
                           ckpt_every=max(50, diverse_iters // 4), init=str(ckpt))

@@ -321,7 +321,7 @@ def render_docs(results: dict, md: Path, json_path: Path, command: str, quick: b
     """``md`` from the results, with the sweeps, the earlier generators' goals, the diagnosis evaluation and a
     candidate where their JSON files exist beside ``json_path``."""
     extra = {}
-    for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json"),
+    for key, name in (("sweep", "gan_sweep.json"), ("before", "gan_before.json"), ("previous", "gan_v8.json"),
                       ("diagnosis", "gan_diagnosis_detail.json"), ("candidate", "gan_candidate_detail.json"),
                       ("ceilings", "gan_ceilings.json")):
         f = json_path.with_name(name)

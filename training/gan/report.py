@@ -235,7 +235,7 @@ specificity in these short runs."""
 
 def render(results: dict, command: str, quick: bool, sweep: dict | None = None, before: dict | None = None,
            diagnosis: dict | None = None, sweeps_v3: dict | None = None, candidate: dict | None = None,
-           ceilings: dict | None = None) -> str:
+           ceilings: dict | None = None, previous: dict | None = None) -> str:
     """docs/gan.md; ``diagnosis`` / ``candidate``: detail records of further evaluations (their JSON file's
     name under ``"_json"``), ``sweeps_v3``: the v3 sweep JSON per file name (:mod:`training.gan.report_diagnosis`)."""
     lines = ["# Motion3DGAN: landmark transitions on the sphere of SRVFs", ""]
@@ -266,6 +266,13 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                   "what the composition alone changes.", ""]
         lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
                          if "skipped" not in r})[3:]
+    if previous:
+        ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in previous.values() if "skipped" not in r)
+        lines += ["", "The previous recipe (v8: the same three fine-tunes from the 2,200-iteration base, without the "
+                  f"2,200 more iterations of the paper's loss before them: {ckpts}; `docs/results/gan_v8.json`), "
+                  "scored by the same evaluation: what the longer base changes.", ""]
+        lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in previous.items()
+                         if "skipped" not in r})[3:]
     if candidate:
         lines += [""] + rd.goals_section(candidate, candidate["_json"], "A candidate from the v3 sweep (not shipped)")
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
@@ -273,8 +280,8 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
               "`FaceMotion`), and the torch checkpoint through the same numpy composition. Transitions that "
               "end in neutral are anchored on the neutral, as `FaceMotion.generate` does. The shipped "
               "`models/generator.onnx` is trained on every subject, so it is not scored on these held-out subjects: "
-              "it is the same recipe (the nearest-of-8 fine-tune at lr 5e-4, then lr 1e-4 and 2e-5, 1,000 "
-              "iterations each) applied to the bundle's own generator, and its in-sample spread per label pair "
+              "it is the same recipe (the paper's loss for 2,200 iterations and 2,200 more, then the nearest-of-8 "
+              "fine-tune at lr 5e-4, 1e-4 and 2e-5, 1,000 iterations each) applied to the bundle's own generator, and its in-sample spread per label pair "
               "beside the real training transitions is `generator_spread` in `docs/results/export_parity.json` "
               "(`export.generator_spread`). `FaceMotion.variety` (`--variety`, 0..1, default 1) scales the noise: "
               "the trade-off it buys is the truncation table of the ceilings section below."]
