@@ -145,6 +145,14 @@ def _goals(results: dict) -> list[str]:
     return out
 
 
+def _earlier_goals(recs: dict, text: str) -> list[str]:
+    """An earlier evaluation's goal rows under ``text`` (``{ckpts}``: its checkpoints)."""
+    done = {rig: r for rig, r in recs.items() if "skipped" not in r}
+    ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in done.values())
+    return ["", text.format(ckpts=ckpts), ""] + _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}}
+                                                        for rig, r in done.items()})[3:]
+
+
 def _perfect_rows(results: dict, ceilings: dict | None) -> list[str]:
     """The same goals scored on real motions instead of a generator (the bounds of ``training.gan.ceilings``)."""
     rigs = (ceilings or {}).get("rigs", {})
@@ -259,20 +267,15 @@ def render(results: dict, command: str, quick: bool, sweep: dict | None = None, 
                          f"{comp} |")
     lines += _goals(results)
     lines += _perfect_rows(results, ceilings)
-    if before:
-        ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in before.values() if "skipped" not in r)
-        lines += ["", "The generators before issue 14's training change (the paper's loss, 2,200 iterations: "
-                  f"{ckpts}; `docs/results/gan_before.json`), scored by the same evaluation, with the apex anchor: "
-                  "what the composition alone changes.", ""]
-        lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in before.items()
-                         if "skipped" not in r})[3:]
-    if previous:
-        ckpts = ", ".join(f"`{r.get('checkpoint')}`" for r in previous.values() if "skipped" not in r)
-        lines += ["", "The previous recipe (v8: the same three fine-tunes from the 2,200-iteration base, without the "
-                  f"2,200 more iterations of the paper's loss before them: {ckpts}; `docs/results/gan_v8.json`), "
-                  "scored by the same evaluation: what the longer base changes.", ""]
-        lines += _goals({rig: {"goals": {k: r[k] for k in GOALS if k in r}} for rig, r in previous.items()
-                         if "skipped" not in r})[3:]
+    for recs, text in ((before, "The generators before issue 14's training change (the paper's loss, 2,200 iterations: "
+                                "{ckpts}; `docs/results/gan_before.json`), scored by the same evaluation, with the apex "
+                                "anchor: what the composition alone changes."),
+                       (previous, "The previous recipe (v8: the same three fine-tunes from the 2,200-iteration base, "
+                                  "without the 2,200 more iterations of the paper's loss before them: {ckpts}; "
+                                  "`docs/results/gan_v8.json`), scored by the same evaluation: what the longer base "
+                                  "changes.")):
+        if recs:
+            lines += _earlier_goals(recs, text)
     if candidate:
         lines += [""] + rd.goals_section(candidate, candidate["_json"], "A candidate from the v3 sweep (not shipped)")
     lines += ["", "Both generators of a rig are the same training run (training subjects only): its ONNX export "
