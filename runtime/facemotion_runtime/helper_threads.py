@@ -66,7 +66,7 @@ def allowed_cpus() -> frozenset[int]:
 
 
 class HelperPool:
-    """``workers`` threads (created on demand) kept off the CPU of whoever calls :meth:`submit`."""
+    """``workers`` threads (created on demand), kept off the caller's CPU inside :meth:`placed`."""
 
     def __init__(self, workers: int, name: str):
         self._allowed = allowed_cpus()
@@ -75,12 +75,6 @@ class HelperPool:
         self._threads: list[int] = []  # native ids of the pool's threads
         self._avoid: int | None = None  # the CPU the masks now leave out
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=name, initializer=self._joined)
-
-    @property
-    def thread_ids(self) -> list[int]:
-        """Native ids of the threads started so far."""
-        with self._lock:
-            return list(self._threads)
 
     def _mask(self, avoid: int | None) -> frozenset[int]:
         rest = self._allowed - {avoid}
@@ -111,19 +105,11 @@ class HelperPool:
         block is open (two calls at once on one ``FaceMotion``) leaves every mask alone, so two callers are
         never held on one CPU; nested blocks of one thread pin once. A no-op where placement is off or
         unavailable."""
-        global _OWNER
         if not (self._placing and KEEP_OFF_CALLER) or getattr(_PINNED, "depth", 0):
             yield
             return
         cpu, before = current_cpu(), _affinity(0)
-        with _OWNER_LOCK:
-            free = _OWNER is None
-            if free:
-                _OWNER = threading.get_ident()
-        if not free or cpu is None or before is None or cpu not in before:
-            if free:
-                with _OWNER_LOCK:
-                    _OWNER = None
+        if cpu is None or before is None or cpu not in before or not _claim():
             yield
             return
         try:
@@ -134,8 +120,7 @@ class HelperPool:
         finally:
             _PINNED.depth = 0
             _set_affinity(0, before)
-            with _OWNER_LOCK:
-                _OWNER = None
+            _release()
 
     def submit(self, fn: Callable[..., T], *args) -> Future[T]:
         """Queue ``fn(*args)`` on a helper thread (off the caller's CPU inside :meth:`placed`)."""
@@ -146,8 +131,16 @@ class HelperPool:
 
 
 _PINNED = threading.local()  # depth of HelperPool.placed on this thread
-_OWNER: int | None = None  # the thread whose HelperPool.placed block holds the placement now
-_OWNER_LOCK = threading.Lock()
+_OWNER = threading.Lock()  # held by the one HelperPool.placed block that has placed the threads
+
+
+def _claim() -> bool:
+    """Take the placement if no other thread's block holds it."""
+    return _OWNER.acquire(blocking=False)
+
+
+def _release() -> None:
+    _OWNER.release()
 
 
 def _affinity(tid: int) -> frozenset[int] | None:
