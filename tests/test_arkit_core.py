@@ -48,6 +48,28 @@ def test_solver_matches_scipy_on_random_problems(shape):
     assert ((ref == 0) | (ref == 1)).mean() > 0.2  # the bounds were really active
 
 
+def test_both_reduced_systems_match_scipy(monkeypatch):
+    """Frames with few bounds active take the multipliers' system, frames with most active the free
+    variables' system (:class:`BoxQP`): both give scipy's weights, by the active-set steps alone (the
+    projected-gradient fallback is not called)."""
+    from facemotion_runtime import arkit_solve
+
+    def no_fallback(*args, **kwargs):
+        raise AssertionError("the active-set steps did not reach the KKT point")
+
+    monkeypatch.setattr(arkit_solve, "_fista", no_fallback)
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(120, 52)) * rng.uniform(0.05, 2.0, 52)
+    mostly_free = rng.uniform(-0.1, 1.0, (15, 52))  # a few weights at a bound
+    mostly_fixed = rng.uniform(-1.5, 0.3, (15, 52))
+    b = np.vstack([mostly_free, mostly_fixed]) @ a.T
+    w = BoundedLeastSquares(a).solve(b)
+    ref = _scipy(a, b)
+    active = ((ref <= 0) | (ref >= 1)).sum(1)
+    assert ((active > 0) & (active < 26)).sum() >= 10 and (active > 26).sum() >= 10  # both kinds of frames
+    assert np.abs(w - ref).max() < 1e-5
+
+
 def test_solver_ridge_and_fixed_unknowns(arkit):
     a = arkit.landmark_design()
     rng = np.random.default_rng(1)

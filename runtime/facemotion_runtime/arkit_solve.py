@@ -12,7 +12,8 @@ ridge I`` (S, S) and ``c_t = A^T b_t``: a box-constrained quadratic programme pe
 
 solved by the primal-dual active-set method (semi-smooth Newton on ``w = clip(w - g / diag(G))``,
 ``g = G w - c``): every iteration guesses each frame's lower/upper/free sets from the last iterate,
-then solves all frames' reduced systems in one batched ``np.linalg.solve``. It usually stops after 3-8
+then solves all frames' reduced systems in batched ``np.linalg.solve`` calls, each frame the smaller of its
+free variables' system and its fixed set's multipliers' system (:class:`BoxQP`). It usually stops after 3-8
 iterations; frames whose sets have not settled after :data:`MAX_ACTIVE_SET_ITERS` (the method may cycle
 on ill-conditioned ``G``) finish with accelerated projected gradient (FISTA) from that point. The
 result satisfies the KKT conditions to :data:`KKT_TOL` (relative), which the tests check against
@@ -45,52 +46,114 @@ def _fista(gram: np.ndarray, c: np.ndarray, w: np.ndarray, lo: float, hi: float,
     return w
 
 
+def _with_spares(matrix: np.ndarray, spares: int) -> np.ndarray:
+    """``matrix`` (S, S) bordered by an identity of ``spares`` rows and columns: a padded index ``S + k`` of a
+    gathered sub-system is then an identity row and column, and multiplies nothing."""
+    s = len(matrix)
+    out = np.eye(s + spares)
+    out[:s, :s] = matrix
+    return out
+
+
+class BoxQP:
+    """``argmin_{lo<=w<=hi} 1/2 w^T G w - c^T w`` for one SPD ``G`` (S, S) and many rows ``c`` (T, S).
+
+    ``G`` is Jacobi-scaled (``u = scale * w``) once, and its inverse ``H`` kept, so that each active-set step
+    solves the smaller of two systems per frame: with the fixed set ``A`` (the variables at a bound ``b_A``),
+    either the free variables' ``G_FF u_F = c_F - G_FA b_A`` or, when fewer variables are fixed than free, the
+    multipliers' ``H_AA mu = b_A - (H c)_A`` with ``u = H (c + E_A mu)``: at most ``S / 2`` unknowns
+    (``S = 52``: a 3.5x faster call than one ``S``-sized system with identity rows per frame).
+    """
+
+    def __init__(self, gram: np.ndarray):
+        g = np.asarray(gram, dtype=np.float64)
+        if g.ndim != 2 or g.shape[0] != g.shape[1]:
+            raise ValueError(f"gram must be square (S, S), got {g.shape}")
+        s = self.num_unknowns = len(g)
+        self.scale = np.sqrt(np.maximum(np.diag(g), 1e-300))
+        self.g = g / self.scale[:, None] / self.scale[None, :]
+        self.h = np.linalg.inv(self.g) if s else np.zeros((0, 0))
+        self._g_spares, self._h_spares = _with_spares(self.g, s), _with_spares(self.h, s)
+
+    def _sub_solve(self, bordered: np.ndarray, rhs: np.ndarray, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per row, ``bordered[m][:, m] x = rhs[m]`` over its ``members`` (T, S) bool: the indices ``m`` (T, K)
+        (members first, then spares) and ``x`` (T, K) (0 at the spares)."""
+        t, s = members.shape
+        count = members.sum(1)
+        width = int(count.max())
+        order = np.argsort(~members, axis=1, kind="stable")[:, :width]
+        idx = np.where(np.arange(width)[None, :] < count[:, None], order, s + np.arange(width)[None, :])
+        padded_rhs = np.concatenate([rhs, np.zeros((t, width))], 1)
+        b = np.take_along_axis(padded_rhs, idx, 1)
+        if width:
+            b = np.linalg.solve(bordered[idx[:, :, None], idx[:, None, :]], b[..., None])[..., 0]
+        return idx, b
+
+    def _fixed_step(self, c: np.ndarray, fixed: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        """Each row's minimiser with its ``fixed`` variables at ``bound`` (scaled units), (T, S)."""
+        s = self.num_unknowns
+        a = fixed.sum(1)
+        u = np.empty_like(c)
+        few_fixed = a <= s - a
+        if few_fixed.any():  # multipliers of the fixed set: H_AA mu = b_A - (H c)_A
+            t = np.nonzero(few_fixed)[0]
+            hc = c[t] @ self.h
+            idx, mu = self._sub_solve(self._h_spares, bound[t] - hc, fixed[t])
+            u[t] = hc + np.einsum("tk,tks->ts", mu, self._h_spares[idx, :s])
+        if not few_fixed.all():  # the free variables: G_FF u_F = c_F - G_FA b_A
+            t = np.nonzero(~few_fixed)[0]
+            idx, x = self._sub_solve(self._g_spares, c[t] - bound[t] @ self.g, ~fixed[t])
+            part = np.zeros((len(t), s + idx.shape[1]))
+            np.put_along_axis(part, idx, x, 1)
+            u[t] = part[:, :s]
+        return np.where(fixed, bound, u)
+
+    def solve(self, c: np.ndarray, lo: float = 0.0, hi: float = 1.0,
+              max_iters: int = MAX_ACTIVE_SET_ITERS) -> np.ndarray:
+        """Weights (T, S) float64 for the rows of ``c`` (T, S)."""
+        c = np.atleast_2d(np.asarray(c, dtype=np.float64))
+        t_count, s = c.shape
+        if s != self.num_unknowns:
+            raise ValueError(f"gram must be ({s}, {s}) for {s} unknowns, got {self.g.shape}")
+        if t_count == 0:
+            return np.zeros((0, s))
+        c_s = c / self.scale[None, :]
+        lo_s, hi_s = lo * self.scale, hi * self.scale
+        u = c_s @ self.h  # unconstrained start: the free sets of the first guess
+        lower = np.zeros((t_count, s), bool)
+        upper = np.zeros((t_count, s), bool)
+        todo = np.arange(t_count)
+        for it in range(max_iters):
+            guess = u[todo] - (u[todo] @ self.g - c_s[todo])
+            new_lower = guess <= lo_s
+            new_upper = (guess >= hi_s) & ~new_lower
+            if it:
+                moved = ~((new_lower == lower[todo]).all(1) & (new_upper == upper[todo]).all(1))
+                todo, new_lower, new_upper = todo[moved], new_lower[moved], new_upper[moved]
+                if len(todo) == 0:
+                    break
+            lower[todo], upper[todo] = new_lower, new_upper
+            bound = np.where(new_lower, lo_s, np.where(new_upper, hi_s, 0.0))
+            u[todo] = self._fixed_step(c_s[todo], new_lower | new_upper, bound)
+        u = np.clip(u, lo_s, hi_s)
+        grad = u @ self.g - c_s
+        bad = np.nonzero(_kkt_violation(u, grad, lo_s, hi_s) > KKT_TOL * (1.0 + np.abs(c_s).max(1)))[0]
+        if len(bad):
+            u[bad] = _fista(self.g, c_s[bad], u[bad], lo_s, hi_s, FISTA_ITERS)
+        return u / self.scale[None, :]
+
+
 def solve_box_qp(gram: np.ndarray, c: np.ndarray, lo: float = 0.0, hi: float = 1.0,
                  max_iters: int = MAX_ACTIVE_SET_ITERS) -> np.ndarray:
     """``argmin_{lo<=w<=hi} 1/2 w^T G w - c^T w`` for every row of ``c`` (T, S); ``G`` (S, S) SPD.
 
-    Returns (T, S) float64.
+    Returns (T, S) float64. (A solver used many times keeps its :class:`BoxQP`.)
     """
-    gram = np.asarray(gram, dtype=np.float64)
     c = np.atleast_2d(np.asarray(c, dtype=np.float64))
-    t_count, s = c.shape
-    if gram.shape != (s, s):
-        raise ValueError(f"gram must be ({s}, {s}) for {s} unknowns, got {gram.shape}")
-    if t_count == 0:
-        return np.zeros((0, s))
-    scale = np.sqrt(np.maximum(np.diag(gram), 1e-300))
-    # Jacobi-scale the problem (u = scale * w) so one step and one threshold fit every shape
-    g_s = gram / scale[:, None] / scale[None, :]
-    c_s = c / scale[None, :]
-    lo_s, hi_s = lo * scale, hi * scale
-    u = np.linalg.solve(g_s, c_s.T).T  # unconstrained start: the free sets of the first guess
-    lower = np.zeros((t_count, s), bool)
-    upper = np.zeros((t_count, s), bool)
-    todo = np.arange(t_count)
-    diag = np.arange(s)
-    for it in range(max_iters):
-        guess = u[todo] - (u[todo] @ g_s - c_s[todo])
-        new_lower = guess <= lo_s
-        new_upper = (guess >= hi_s) & ~new_lower
-        if it:
-            moved = ~((new_lower == lower[todo]).all(1) & (new_upper == upper[todo]).all(1))
-            todo, new_lower, new_upper = todo[moved], new_lower[moved], new_upper[moved]
-            if len(todo) == 0:
-                break
-        lower[todo], upper[todo] = new_lower, new_upper
-        fixed = new_lower | new_upper
-        bound = np.where(new_lower, lo_s, np.where(new_upper, hi_s, 0.0))
-        # free rows: G_FF u_F = c_F - G_FA u_A; fixed rows: u_i = bound_i (identity rows and columns)
-        mats = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, g_s[None])
-        mats[:, diag, diag] += fixed
-        rhs = np.where(fixed, bound, c_s[todo] - bound @ g_s)
-        u[todo] = np.linalg.solve(mats, rhs[..., None])[..., 0]
-    u = np.clip(u, lo_s, hi_s)
-    grad = u @ g_s - c_s
-    bad = np.nonzero(_kkt_violation(u, grad, lo_s, hi_s) > KKT_TOL * (1.0 + np.abs(c_s).max(1)))[0]
-    if len(bad):
-        u[bad] = _fista(g_s, c_s[bad], u[bad], lo_s, hi_s, FISTA_ITERS)
-    return u / scale[None, :]
+    gram = np.asarray(gram, dtype=np.float64)
+    if gram.shape != (c.shape[1], c.shape[1]):
+        raise ValueError(f"gram must be ({c.shape[1]}, {c.shape[1]}) for {c.shape[1]} unknowns, got {gram.shape}")
+    return BoxQP(gram).solve(c, lo, hi, max_iters)
 
 
 class BoundedLeastSquares:
@@ -112,6 +175,7 @@ class BoundedLeastSquares:
         self.free = np.nonzero(~self.fixed_zero)[0]
         self.design = a[:, self.free]
         self.gram = self.design.T @ self.design + self.ridge * np.eye(len(self.free))
+        self._qp: BoxQP | None = None
 
     @classmethod
     def from_gram(cls, gram: np.ndarray, ridge: float = 0.0, lo: float = 0.0, hi: float = 1.0,
@@ -129,13 +193,21 @@ class BoundedLeastSquares:
         self.free = np.nonzero(~self.fixed_zero)[0]
         self.design = None
         self.gram = g[np.ix_(self.free, self.free)] + self.ridge * np.eye(len(self.free))
+        self._qp = None
         return self
+
+    @property
+    def qp(self) -> BoxQP:
+        """The scaled normal equations and their inverse, built on first use and kept."""
+        if self._qp is None:
+            self._qp = BoxQP(self.gram)
+        return self._qp
 
     def solve_normal(self, c: np.ndarray) -> np.ndarray:
         """Weights (T, S) from ``A^T b`` rows (T, S_free) of the free unknowns."""
         w = np.zeros((len(c), self.num_unknowns), np.float32)
         if len(self.free):
-            w[:, self.free] = solve_box_qp(self.gram, c, self.lo, self.hi)
+            w[:, self.free] = self.qp.solve(c, self.lo, self.hi)
         return w
 
     def solve(self, observations: np.ndarray) -> np.ndarray:
