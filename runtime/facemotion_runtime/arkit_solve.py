@@ -61,8 +61,9 @@ class BoxQP:
     ``G`` is Jacobi-scaled (``u = scale * w``) once, and its inverse ``H`` kept, so that each active-set step
     solves the smaller of two systems per frame: with the fixed set ``A`` (the variables at a bound ``b_A``),
     either the free variables' ``G_FF u_F = c_F - G_FA b_A`` or, when fewer variables are fixed than free, the
-    multipliers' ``H_AA mu = b_A - (H c)_A`` with ``u = H (c + E_A mu)``: at most ``S / 2`` unknowns
-    (``S = 52``: a 3.5x faster call than one ``S``-sized system with identity rows per frame).
+    multipliers' ``H_AA mu = b_A - (H c)_A`` with ``u = H (c + E_A mu)``: at most ``S / 2`` unknowns. On the
+    bundled face's 30-frame calls (``S = 51``) a call took 2.3 ms, against 3.6 ms for one ``S``-sized system
+    with identity rows per frame (the solver before; same answers to 1e-13).
     """
 
     def __init__(self, gram: np.ndarray):
