@@ -45,7 +45,7 @@ from export.fused_graph import DECODE_CHUNK as FUSED_CHUNK
 
 GRAPHS = ("plain", "fast", "fused")
 DECODE_ONLY = ("fused_vbc", "sparse_fed")
-CHUNKS = (8, 16, 30)  # extra run sizes timed for the fused graph
+CHUNKS = (8, 16, 30, 32)  # extra run sizes timed for the fused graph
 LABELS = ["neutral", "high_smile"]
 FRAMES = 30
 BYTES_BATCH = 16

@@ -25,6 +25,20 @@ def _vertex_blocks(r: dict) -> int:
     return -(-r["faces"][0]["vertices"] // VERTEX_BLOCK)
 
 
+def _s2d_runs(r: dict, frames: int, workers: int = 16) -> list[int]:
+    """Rows per decoder run of a ``frames``-frame ``s2d`` call on ``workers`` threads, with the bundled face's
+    decoder file (:func:`facemotion_runtime.session.balanced_runs`, padding included)."""
+    from pathlib import Path
+
+    from facemotion_runtime.api import DECODE_CHUNK
+    from facemotion_runtime.session import balanced_runs
+
+    from .floors import graph_decode_chunk
+
+    chunk = graph_decode_chunk(Path(r["faces"][0]["models_dir"]) / "decoder.onnx", DECODE_CHUNK)
+    return [size for _, _, size in balanced_runs(frames, chunk, workers)]
+
+
 def _b2b_row(by_face: dict) -> dict:
     """One measured row of the back-to-back table (its settings are the same for all)."""
     first = next(iter(by_face.values()), {})
@@ -132,9 +146,13 @@ def threads_section(r: dict) -> list[str]:
           "spinning, and the wall time with it where the cores are shared). A chunk's or block's result does not "
           "depend on how many run beside it, so the output is bit-identical for every thread count "
           "(`tests/test_runtime_threads.py`). On a 16-core machine the defaults give 16 workers: a 30-frame "
-          f"transition has 8 decoder chunks of 4 (`s2d`), {_vertex_blocks(r)} vertex blocks (`linear`) or {_blocks(r)} "
-          f"column blocks (`rig`) on the bundled face, so at most {max(8, _vertex_blocks(r))} cores work on one transition (the rest stay idle, they do not spin), and a long sequence's "
-          "64-frame output chunks (16 decoder runs each) use all 16 with `s2d`. Intra-op threads would not do "
+          f"transition has {len(_s2d_runs(r, 30))} decoder runs of {_s2d_runs(r, 30)[0]} frames (`s2d`), "
+          f"{_vertex_blocks(r)} vertex blocks (`linear`) or {_blocks(r)} "
+          f"column blocks (`rig`) on the bundled face, so at most {max(len(_s2d_runs(r, 30)), _vertex_blocks(r))} cores "
+          "work on one transition (the rest stay idle, they do not spin), and a long sequence's 64-frame output "
+          f"chunks ({len(_s2d_runs(r, 64))} decoder runs each with `s2d`) use {len(_s2d_runs(r, 64))}. A decoder run has "
+          "at least 8 frames: smaller runs pay the run's fixed cost (a fused-graph run of 8 frames took 4.8 ms, one "
+          "of 16 6.9 ms on the 5,094-vertex face) for little. Intra-op threads would not do "
           "better there: the decoder's kernels are tens of microseconds long (see the profile below), so 16 "
           "threads per kernel mostly synchronise, and the serial part of a call (the generator, the SRVF "
           "composition, the blendshape solve) bounds what any split of one transition can gain; "
@@ -172,8 +190,8 @@ def floors_section(r: dict) -> list[str]:
           "fine vertices). That is about a third of the FLOPs and fewer bytes; what made it fast was cutting each "
           "level's Gather + MatMul into blocks of ~12,000 gathered floats per frame, so the gathered rows are still "
           "in the caches when the MatMul reads them (one pair per level was no faster than FastS2D; the blocks make "
-          "it more, smaller kernels: the node counts above), running 16 frames per run (its `decode_chunk` "
-          "metadata), and (issue 13) keeping the frames last inside the graph, `(V, C, B)`: each level's `Z` is one "
+          "it more, smaller kernels: the node counts above), running up to 32 frames per run (its `decode_chunk` "
+          "metadata; the runtime pads a run to a multiple of 8 frames, `facemotion_runtime.session.balanced_runs`), and (issue 13) keeping the frames last inside the graph, `(V, C, B)`: each level's `Z` is one "
           "broadcast MatMul `W^T (S C_out, C_in) x h (V, C_in, B)` whose rows are contiguous `(C_out, B)` blocks, "
           "instead of `S` GEMMs with `N = C_out` (3 on the last level) in the `(V, B, C)` layout, and the output "
           "needs one Transpose (`python -m benchmarks.decoder_graphs`: `fused` against `fused_vbc`, "

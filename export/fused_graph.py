@@ -50,8 +50,8 @@ output Gather: 18 % fewer gathered rows there, the same time); per-block output 
 instead of the output reorder; the ELU as ``Max(x, Exp(Min(x, 0)) - 1)`` (the ELU is ~15 % of a run: an
 ablation without it; the four kernels took the same time); the first level as one dense MatMul (1-3 %, within
 noise); onnxruntime's graph-optimisation levels, arena and memory-pattern options;
-blocks of 4,000-24,000 floats and runs of 8-30 frames (16 frames and 12,000 floats stay the best or within
-noise in the ``(V, C, B)`` layout too).
+blocks of 4,000-24,000 floats (12,000 floats stays the best or within noise in the ``(V, C, B)`` layout too;
+runs: :data:`DECODE_CHUNK`).
 
 :func:`fuse` does the folding (numpy), :func:`reference_forward` evaluates the folded maths in float64
 (tests), :func:`fused_model` writes the graph, :func:`flops_per_frame` counts its FLOPs.
@@ -66,9 +66,12 @@ import numpy as np
 #: gathered floats per frame per Gather + MatMul pair (measured: 3,000-48,000 on the 5k and 11k faces; 6,000-24,000
 #: within noise, one pair per level 2x slower)
 BLOCK = 12000
-#: frames per run the fused graph is fastest at, written to the decoder's ``decode_chunk`` metadata
-#: (``python -m benchmarks.decoder_graphs`` times 8 / 16 / 30; docs/results/decoder_graphs.json)
-DECODE_CHUNK = 16
+#: the most frames per run, written to the decoder's ``decode_chunk`` metadata (the runtime splits a call into
+#: fewer, larger runs where it has fewer workers, each a multiple of 8 frames: ``session.balanced_runs``). Per
+#: frame, 1 thread, 5,094-vertex face, interleaved medians: 8 frames a run 0.60 ms, 16 0.42-0.43, 24 0.38-0.39,
+#: 32 0.36-0.37, 48 and 64 0.35; 30 (not a multiple of 8) 0.39-0.41 (``python -m benchmarks.decoder_graphs``
+#: times 8 / 16 / 30 / 32; docs/results/decoder_graphs.json)
+DECODE_CHUNK = 32
 OPSET = 17
 _ROW_SUM_TOL = 1e-5  # up-sampling rows must sum to 1 for the constant channel to stay 1
 

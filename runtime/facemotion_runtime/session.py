@@ -88,6 +88,35 @@ def _check_io(name: str, kind: str, found, specs) -> None:
                              f"says {want_type} {['batch' if w is None else w for w in want_shape]}; {FIX}")
 
 
+#: rows of a decoder run are padded up to a multiple of this when the run size is one: a fused S2D-Dec run of
+#: 16 frames took 6.9 ms and one of 14 took 7.0, 32 frames 11.9 ms and 30 frames 12.2 (5,094-vertex face,
+#: 1 thread, interleaved medians; per-frame rows of 8 floats line up with the cache lines)
+RUN_ALIGN = 8
+
+
+def balanced_runs(count: int, chunk: int, workers: int) -> list[tuple[int, int, int]]:
+    """``(start, stop, size)`` of the runs that cover ``count`` rows: at most ``chunk`` rows each, and as many
+    runs as ``workers`` can take at once while each has :data:`RUN_ALIGN` rows or more, of equal sizes.
+
+    Where ``chunk`` is a multiple of :data:`RUN_ALIGN`, every run's ``size`` is its rows padded up to a
+    multiple of it (not a call of fewer than ``RUN_ALIGN // 2`` rows), so no run is a 1-row product, whose
+    kernels round differently: a row's result does not depend on ``workers`` (tests/test_runtime_threads.py).
+    """
+    if count <= 0:
+        return []
+    chunk = max(1, int(chunk))
+    runs = max(-(-count // chunk), min(max(1, int(workers)), -(-count // RUN_ALIGN)))
+    step = -(-count // runs)
+    aligned = chunk % RUN_ALIGN == 0 and count >= RUN_ALIGN // 2
+    if aligned:
+        step = min(chunk, -(-step // RUN_ALIGN) * RUN_ALIGN)
+    out = []
+    for start in range(0, count, step):
+        stop = min(count, start + step)
+        out.append((start, stop, -(-(stop - start) // RUN_ALIGN) * RUN_ALIGN if aligned else stop - start))
+    return out
+
+
 class OnnxModel:
     """An ONNX model file and its (lazy) inference session.
 
@@ -187,19 +216,23 @@ class OnnxModel:
         return result
 
     def run_chunks(self, name: str, x: np.ndarray, chunk: int) -> np.ndarray:
-        """The first output of running input ``name`` on ``x`` in runs of ``chunk`` rows (axis 0), concatenated.
+        """The first output of running input ``name`` on ``x`` in runs of at most ``chunk`` rows (axis 0),
+        concatenated; the runs are :func:`balanced_runs` for :attr:`workers`.
 
-        Up to :attr:`workers` runs are in flight at once (:meth:`run_tasks`); each chunk's result does
-        not depend on how many run beside it.
+        Up to :attr:`workers` runs are in flight at once (:meth:`run_tasks`); each run's rows come out the
+        same whatever its size (it has at least :data:`RUN_ALIGN` rows, or is the call's only run).
         """
-        chunk = max(1, int(chunk))
-        starts = range(0, len(x), chunk)
-        out: list[np.ndarray | None] = [None] * len(starts)
+        runs = balanced_runs(len(x), chunk, self.workers)
+        out: list[np.ndarray | None] = [None] * len(runs)
 
         def task(i: int) -> None:
-            out[i] = self.run(None, {name: x[starts[i]:starts[i] + chunk]})[0]
+            start, stop, size = runs[i]
+            feed = x[start:stop]
+            if size > stop - start:  # padded with zero rows: an aligned run is faster than a shorter one
+                feed = np.concatenate([feed, np.zeros((size - (stop - start),) + x.shape[1:], x.dtype)])
+            out[i] = self.run(None, {name: feed})[0][:stop - start]
 
-        self.run_tasks(task, len(starts))
+        self.run_tasks(task, len(runs))
         return out[0] if len(out) == 1 else np.concatenate(out)
 
     def run_tasks(self, task: Callable[[int], None], count: int) -> None:
