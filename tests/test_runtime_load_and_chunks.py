@@ -37,7 +37,8 @@ def test_decode_chunk_changes_runs_not_results(tmp_path_factory):
         fm = FaceMotion.load(cached_models(tmp_path_factory), threads=threads)
         calls = []
         run = fm.bundle.decoder.run
-        fm.bundle.decoder.run = lambda out, feeds: calls.append(len(feeds["landmark_displacement"])) or run(out, feeds)
+        fm.bundle.decoder.run = (lambda out, feeds, calls=calls, run=run:
+                                 calls.append(len(feeds["landmark_displacement"])) or run(out, feeds))
         for chunk in (1, 4, 7, 16, 32, 64):
             calls.clear()
             fm.decode_chunk = chunk
