@@ -10,13 +10,15 @@ alternatives to ``fused``: ``fused_vbc`` (the same graph in the layout it had be
 Faces: ``procedural``
 (the benchmark's untrained S2D-Dec on the procedural face, 5,094 vertices, :func:`benchmarks.bench_models.
 decoder_pair`) and ``ict`` (the trained S2D-Dec of the ICT bundle, 11,248 vertices, from its cached
-checkpoint :data:`benchmarks.faces_fused.ICT_CHECKPOINT`).
+checkpoint :data:`benchmarks.faces_fused.ICT_CHECKPOINT`; an untrained one on the ICT face where that is not
+on the machine: the timings do not depend on the weights).
 
 Per repeat and graph, interleaved, 1 onnxruntime thread, per-process CPU time (and wall time):
 
 * ``decode``: the decoder alone on one 30-frame transition's landmark displacements, in runs of the graph's
-  ``decode_chunk`` (what the runtime uses: 16 for the fused graph, the runtime's 4 for the others), and for
-  the fused graph also at the other run sizes of :data:`CHUNKS`;
+  ``decode_chunk`` as the runtime makes them on 1 thread (:func:`benchmarks.peers.runtime_feeds`: at most 32
+  frames a run for the fused graph, padded to a multiple of 8; the runtime's 4 for the others), and for the
+  fused graph also at the other run sizes of :data:`CHUNKS`;
 * ``transition``: ``FaceMotion.generate(["neutral", "high_smile"])`` (generator, decoder, the rest) on a
   models folder with the shipped generator, that decoder and its face, ``threads=1``.
 
@@ -43,6 +45,8 @@ import numpy as np
 
 from export.fused_graph import DECODE_CHUNK as FUSED_CHUNK
 
+from .peers import runtime_feeds
+
 GRAPHS = ("plain", "fast", "fused")
 DECODE_ONLY = ("fused_vbc", "sparse_fed")
 CHUNKS = (8, 16, 30, 32)  # extra run sizes timed for the fused graph
@@ -67,8 +71,12 @@ def face_decoder(name: str):
 
         from .faces_fused import ICT_CHECKPOINT
 
-        if not ICT_CHECKPOINT.is_file():
-            raise SystemExit(f"no ICT checkpoint at {ICT_CHECKPOINT}: build the default models first")
+        if not ICT_CHECKPOINT.is_file():  # timing does not depend on the weights (benchmarks.faces_fused)
+            from .bench_models import ict_face
+
+            face = ict_face()
+            return (decoder_pair(face).torch_module.eval(), face,
+                    f"untrained S2DDecoder on the ICT face (no checkpoint at {ICT_CHECKPOINT})")
         ckpt = load_checkpoint(ICT_CHECKPOINT)
         face = Face("ict", np.asarray(ckpt["neutral"], np.float64), np.asarray(ckpt["faces"], np.int64),
                     np.asarray(ckpt["landmarks"], np.int64))
@@ -125,13 +133,12 @@ def _timed(store: list, fn, *args, **kwargs) -> None:
 
 
 def _decode(sess, x: np.ndarray, chunk: int) -> None:
-    for i in range(0, len(x), chunk):
-        sess.run(None, {"landmark_displacement": x[i:i + chunk]})
+    _decode_with(lambda f: sess.run(None, {"landmark_displacement": f}), x, chunk)
 
 
 def _decode_with(run, x: np.ndarray, chunk: int) -> None:
-    for i in range(0, len(x), chunk):
-        run(x[i:i + chunk])
+    for feed in runtime_feeds(x, chunk):  # the runs the runtime makes on 1 thread (padded where it pads)
+        run(feed)
 
 
 def decode_only(module, out: Path) -> dict:

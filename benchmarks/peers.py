@@ -72,6 +72,19 @@ def graph_chunk(sess, default: int) -> int:
     return int(value) if value else default
 
 
+def runtime_feeds(x: np.ndarray, chunk: int) -> list[np.ndarray]:
+    """The inputs of the decoder runs the runtime makes of ``x`` on 1 thread with runs of at most ``chunk``
+    frames (:func:`facemotion_runtime.session.balanced_runs`, zero rows padding a run to its size)."""
+    from facemotion_runtime.session import balanced_runs
+
+    feeds = []
+    for start, stop, size in balanced_runs(len(x), chunk, 1):
+        part = x[start:stop]
+        feeds.append(part if size == len(part) else
+                     np.concatenate([part, np.zeros((size - len(part),) + x.shape[1:], x.dtype)]))
+    return feeds
+
+
 def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> dict:
     """Median ms of one 30-frame decode by each reference (see the module docstring) and by each ONNX
     decoder graph in ``graphs`` (name -> file, key ``onnx_<name>_graph``), 1 thread."""
@@ -91,8 +104,8 @@ def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> di
 
     def ort_decode(path):
         sess = ort.InferenceSession(str(path), session_options(1), providers=["CPUExecutionProvider"])
-        step = graph_chunk(sess, chunk)
-        return lambda: [sess.run(None, {"landmark_displacement": x[i:i + step]}) for i in range(0, FRAMES, step)]
+        feeds = runtime_feeds(x, graph_chunk(sess, chunk))  # the runs the runtime makes (1 thread)
+        return lambda: [sess.run(None, {"landmark_displacement": f}) for f in feeds]
 
     fns = {f"onnx_{k}_graph": ort_decode(p) for k, p in graphs.items()}
     module = setup.decoder.torch_module.eval()

@@ -67,10 +67,11 @@ import numpy as np
 #: within noise, one pair per level 2x slower)
 BLOCK = 12000
 #: the most frames per run, written to the decoder's ``decode_chunk`` metadata (the runtime splits a call into
-#: fewer, larger runs where it has fewer workers, each a multiple of 8 frames: ``session.balanced_runs``). Per
-#: frame, 1 thread, 5,094-vertex face, interleaved medians: 8 frames a run 0.60 ms, 16 0.42-0.43, 24 0.38-0.39,
-#: 32 0.36-0.37, 48 and 64 0.35; 30 (not a multiple of 8) 0.39-0.41 (``python -m benchmarks.decoder_graphs``
-#: times 8 / 16 / 30 / 32; docs/results/decoder_graphs.json)
+#: as few runs as its workers allow, each padded to a multiple of 8 frames: ``session.balanced_runs``). One
+#: 30-frame decode, 1 thread, CPU ms (``python -m benchmarks.decoder_graphs``, docs/results/decoder_graphs.json):
+#: runs of 8 / 16 / 30 / 32 (padded) frames 26.8 / 20.3 / 18.6 / 18.2 on the 5,094-vertex face, 60.6 / 47.1 /
+#: 43.7 / 43.2 on the 11,248-vertex one: each run has a fixed cost (~180 kernels, the last level's ~137,000
+#: gathered rows), so fewer, larger runs; 48-64 frames a run were no faster per frame than 32
 DECODE_CHUNK = 32
 OPSET = 17
 _ROW_SUM_TOL = 1e-5  # up-sampling rows must sum to 1 for the constant channel to stay 1

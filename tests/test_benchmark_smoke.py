@@ -59,3 +59,18 @@ def test_quick_benchmark_writes_complete_results(tmp_path):
     peers = r["peers"][main]
     assert 0 < peers["rig_52_blendshapes"] < peers["linear_decoder"] < peers["onnx_shipped_graph"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["performance.json"]
+
+
+def test_decode_peers_feed_the_runs_the_runtime_makes():
+    """The benchmarks time the decoder on the runs ``OnnxModel.run_chunks`` makes on 1 thread: padded to a
+    multiple of 8 frames for a chunk that is one (zero rows), as they are otherwise."""
+    import numpy as np
+
+    from benchmarks.peers import runtime_feeds
+
+    x = np.random.default_rng(0).normal(size=(30, 68, 3)).astype(np.float32)
+    (one,) = runtime_feeds(x, 32)
+    assert one.shape == (32, 68, 3) and np.array_equal(one[:30], x) and not one[30:].any()
+    assert [len(f) for f in runtime_feeds(x, 16)] == [16, 16]
+    plain = runtime_feeds(x, 4)
+    assert [len(f) for f in plain] == [4] * 7 + [2] and np.array_equal(np.concatenate(plain), x)

@@ -88,9 +88,9 @@ def _check_io(name: str, kind: str, found, specs) -> None:
                              f"says {want_type} {['batch' if w is None else w for w in want_shape]}; {FIX}")
 
 
-#: rows of a decoder run are padded up to a multiple of this when the run size is one: a fused S2D-Dec run of
-#: 16 frames took 6.9 ms and one of 14 took 7.0, 32 frames 11.9 ms and 30 frames 12.2 (5,094-vertex face,
-#: 1 thread, interleaved medians; per-frame rows of 8 floats line up with the cache lines)
+#: rows of a decoder run are padded up to a multiple of this when the run size is one: a fused S2D-Dec graph
+#: decodes 30 frames as one run of 32 in 18.2 ms and as one of 30 in 18.6 (5,094 vertices; 43.2 and 43.7 on
+#: 11,248; 1 thread, ``benchmarks.decoder_graphs``): its rows of frames line up with the cache lines
 RUN_ALIGN = 8
 
 
