@@ -25,7 +25,7 @@ product + ELU] -> ``(N, 3, B)`` -> Transpose -> ``(B, N, 3)``. It replaced (issu
 (``Z_s = h W_s`` as ``S`` GEMMs of ``(V_coarse * B, C_in) x (C_in, C_out)``, rows ``s * V_coarse + c``, the
 output reordered by one Gather of 3-float rows): side by side, 1 thread, 30 frames in runs of 16, median of
 interleaved repeats (``python -m benchmarks.decoder_graphs``, ``fused_vbc`` vs ``fused``;
-docs/results/decoder_graphs.json), 1.2x faster on the 5k and the 11k face: those GEMMs have ``N = C_out``
+docs/results/decoder_graphs.json), 1.2-1.3x faster on the 5k and the 11k face: those GEMMs have ``N = C_out``
 (3 on the last level) and ran at a fraction of the sgemm peak, and the ``(V, C_out, B)`` blocks need only a
 Transpose at the end. ``fused_model(..., layout="vbc")`` still writes the old layout, for that comparison.
 
