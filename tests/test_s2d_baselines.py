@@ -59,7 +59,8 @@ def test_dictionary_3dmm_is_sparse_and_fits(split):
     fs_test = frame_set(split.test)
     dl = DL3DMM(n_atoms=24, max_iter=2).fit(split.train)
     assert dl.model.basis.shape == (24, fs_test.dense.shape[1] * 3)
-    np.testing.assert_allclose(np.linalg.norm(dl.model.basis, axis=1), 1.0, atol=1e-3)  # unit atoms
+    norms = np.linalg.norm(dl.model.basis, axis=1)  # sklearn keeps each atom in the unit ball (norm <= 1)
+    assert norms.max() <= 1.0 + 1e-5 and np.median(norms) > 1.0 - 1e-3 and norms.min() > 0.9
     assert 0 < dl.sparsity_ < 1 and dl.retained_ > 0.99
     assert evaluate_method(dl, fs_test).mean < 0.6 * evaluate_method(Zero(), fs_test).mean
 

@@ -50,7 +50,7 @@ class DL3DMM(FittedLinearBaseline):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             codes = dl.fit_transform(z / scale) * scale
-        atoms = dl.components_.astype(np.float32) @ comps  # (n_atoms, D), unit-norm rows
+        atoms = dl.components_.astype(np.float32) @ comps  # (n_atoms, D), rows of norm <= 1 (most exactly 1)
         prior = (codes.astype(np.float64) ** 2).mean(0) + 1e-6 * float((codes ** 2).mean() + 1e-12)
         self.sparsity_ = float((np.abs(codes) > 1e-8).mean())
         return LinearLandmarkModel(mean, atoms, prior, fs.landmarks)
