@@ -10,8 +10,8 @@ per problem:
   each active-set step solves the smaller of a frame's free-variable system and its fixed set's multipliers'
   system (at most ``S / 2`` unknowns);
 * ``one_system_per_frame`` (the baseline, the solver before issue 13's last stop): the same active-set
-  iteration, each step one ``S``-sized system per frame with identity rows and columns at the fixed
-  variables, the scaled Gram rebuilt on each call.
+  iteration (``BoxQP.solve`` with another step, :class:`OneSystemPerFrame`), each step one ``S``-sized system
+  per frame with identity rows and columns at the fixed variables.
 
 Reports the median ms per 30-frame solve, the ratio, and the largest difference of the weights. Writes
 ``docs/results/box_qp.json`` (with the machine and the command).
@@ -27,49 +27,31 @@ import time
 from pathlib import Path
 
 import numpy as np
+from facemotion_runtime.arkit_solve import BoxQP
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def one_system_per_frame(gram: np.ndarray, c: np.ndarray, lo: float = 0.0, hi: float = 1.0,
-                         max_iters: int = 25) -> np.ndarray:
-    """The baseline: the primal-dual active-set iteration of ``arkit_solve`` with one ``S x S`` system per
-    frame and step (fixed variables as identity rows and columns); no projected-gradient fallback (the
-    benchmark's problems do not need it: the result is checked against :class:`BoxQP`)."""
-    c = np.atleast_2d(np.asarray(c, np.float64))
-    t_count, s = c.shape
-    scale = np.sqrt(np.maximum(np.diag(gram), 1e-300))
-    g_s = gram / scale[:, None] / scale[None, :]
-    c_s = c / scale[None, :]
-    lo_s, hi_s = lo * scale, hi * scale
-    u = np.linalg.solve(g_s, c_s.T).T
-    lower = np.zeros((t_count, s), bool)
-    upper = np.zeros((t_count, s), bool)
-    todo = np.arange(t_count)
-    diag = np.arange(s)
-    for it in range(max_iters):
-        guess = u[todo] - (u[todo] @ g_s - c_s[todo])
-        new_lower = guess <= lo_s
-        new_upper = (guess >= hi_s) & ~new_lower
-        if it:
-            moved = ~((new_lower == lower[todo]).all(1) & (new_upper == upper[todo]).all(1))
-            todo, new_lower, new_upper = todo[moved], new_lower[moved], new_upper[moved]
-            if len(todo) == 0:
-                break
-        lower[todo], upper[todo] = new_lower, new_upper
-        fixed = new_lower | new_upper
-        bound = np.where(new_lower, lo_s, np.where(new_upper, hi_s, 0.0))
-        mats = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, g_s[None])
+class OneSystemPerFrame(BoxQP):
+    """The solver before: :class:`BoxQP`'s active-set iteration with one ``S x S`` system per frame and step,
+    the fixed variables as identity rows and columns."""
+
+    def _fixed_step(self, c: np.ndarray, fixed: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        diag = np.arange(self.num_unknowns)
+        mats = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, self.g[None])
         mats[:, diag, diag] += fixed
-        rhs = np.where(fixed, bound, c_s[todo] - bound @ g_s)
-        u[todo] = np.linalg.solve(mats, rhs[..., None])[..., 0]
-    return np.clip(u, lo_s, hi_s) / scale[None, :]
+        rhs = np.where(fixed, bound, c - bound @ self.g)
+        return np.linalg.solve(mats, rhs[..., None])[..., 0]
+
+
+def one_system_per_frame(gram: np.ndarray, c: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:
+    """The baseline on one problem."""
+    return OneSystemPerFrame(gram).solve(c, lo, hi)
 
 
 def record(models: Path, transitions: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
     """``(gram, c, lo, hi)`` of every box QP the runtime solves in ``transitions`` random transitions."""
     from facemotion_runtime import FaceMotion
-    from facemotion_runtime.arkit_solve import BoxQP
 
     problems = []
     real = BoxQP.solve
@@ -93,16 +75,15 @@ def record(models: Path, transitions: int, seed: int = 0) -> list[tuple[np.ndarr
 
 
 def measure(models: Path, transitions: int, repeats: int) -> dict:
-    from facemotion_runtime.arkit_solve import BoxQP
-
     from .timing import threads as thread_limit
 
     problems = record(models, transitions)
-    solvers = [BoxQP(g) for g, *_ in problems]  # the runtime builds one per solver, once
-    diff = max(float(np.abs(q.solve(c, lo, hi) - one_system_per_frame(g, c, lo, hi)).max())
-               for q, (g, c, lo, hi) in zip(solvers, problems))
-    cases = {"box_qp": lambda: [q.solve(c, lo, hi) for q, (_, c, lo, hi) in zip(solvers, problems)],
-             "one_system_per_frame": lambda: [one_system_per_frame(g, c, lo, hi) for g, c, lo, hi in problems]}
+    solvers = [BoxQP(g) for g, *_ in problems]  # the runtime builds one per solver, once; so does the baseline
+    baselines = [OneSystemPerFrame(g) for g, *_ in problems]
+    diff = max(float(np.abs(q.solve(c, lo, hi) - b.solve(c, lo, hi)).max())
+               for q, b, (_, c, lo, hi) in zip(solvers, baselines, problems))
+    cases = {k: (lambda qs=qs: [q.solve(c, lo, hi) for q, (_, c, lo, hi) in zip(qs, problems)])
+             for k, qs in (("box_qp", solvers), ("one_system_per_frame", baselines))}
     times: dict[str, list[float]] = {k: [] for k in cases}
     with thread_limit(1):
         for _ in range(repeats):

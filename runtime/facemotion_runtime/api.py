@@ -11,9 +11,8 @@ Pipeline of :meth:`FaceMotion.generate`, for labels ``[l0, l1, ..., lk]`` (k tra
    boundary frame, so there are ``k*(frames-1)+1`` frames. Steps 1-2 are :func:`~.compose.compose`,
    the one composition (the GAN evaluation and the benchmark run it too);
 3. the decoder maps landmark displacements (track - neutral landmarks, mm) to vertex displacements in
-   runs of at most :func:`decode_chunk_of` frames, up to ``threads`` runs at once
-   (:func:`~.session.balanced_runs`: as few runs as the threads allow; bounded runs stay in cache and bound
-   onnxruntime's arena), added to the neutral mesh (:func:`~.motion.displace`).
+   runs of at most :func:`decode_chunk_of` frames, as few as ``threads`` allow, at most ``threads`` at once
+   (:func:`~.session.balanced_runs`), added to the neutral mesh (:func:`~.motion.displace`).
 
 Everything is in millimetres; a mesh given in other ``units`` is converted on read and the sequence is
 in mm. Sessions are shared and thread-safe, so one :class:`FaceMotion` may serve several threads.

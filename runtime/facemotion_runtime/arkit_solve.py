@@ -62,9 +62,9 @@ class BoxQP:
     solves the smaller of two systems per frame: with the fixed set ``A`` (the variables at a bound ``b_A``),
     either the free variables' ``G_FF u_F = c_F - G_FA b_A`` or, when fewer variables are fixed than free, the
     multipliers' ``H_AA mu = b_A - (H c)_A`` with ``u = H (c + E_A mu)``: at most ``S / 2`` unknowns. On the
-    bundled face's 30-frame calls (``S = 51``) a solve took 2.2 ms, against 3.2 ms for one ``S``-sized system
-    with identity rows per frame, the solver before (1.46x; weights within 8e-14; ``python -m benchmarks.box_qp``,
-    docs/results/box_qp.json).
+    bundled face's 30-frame calls (``S = 51``) a solve took 2.3-2.4 ms, against 3.3-3.6 ms for one ``S``-sized
+    system with identity rows per frame, the solver before: 1.4-1.5x in two runs of ``python -m benchmarks.box_qp``
+    (docs/results/box_qp.json holds the last), the weights within 8e-14.
     """
 
     def __init__(self, gram: np.ndarray):
