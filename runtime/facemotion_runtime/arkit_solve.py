@@ -151,10 +151,6 @@ def solve_box_qp(gram: np.ndarray, c: np.ndarray, lo: float = 0.0, hi: float = 1
 
     Returns (T, S) float64. (A solver used many times keeps its :class:`BoxQP`.)
     """
-    c = np.atleast_2d(np.asarray(c, dtype=np.float64))
-    gram = np.asarray(gram, dtype=np.float64)
-    if gram.shape != (c.shape[1], c.shape[1]):
-        raise ValueError(f"gram must be ({c.shape[1]}, {c.shape[1]}) for {c.shape[1]} unknowns, got {gram.shape}")
     return BoxQP(gram).solve(c, lo, hi, max_iters)
 
 

@@ -90,7 +90,7 @@ def _check_io(name: str, kind: str, found, specs) -> None:
 
 #: rows of a decoder run are padded up to a multiple of this when the run size is one: a fused S2D-Dec graph
 #: decodes 30 frames as one run of 32 in 18.2 ms and as one of 30 in 18.6 (5,094 vertices; 43.2 and 43.7 on
-#: 11,248; 1 thread, ``benchmarks.decoder_graphs``): its rows of frames line up with the cache lines
+#: 11,248; 1 thread, ``benchmarks.decoder_graphs``; likely: its kernels then have no partial 8-float SIMD tails)
 RUN_ALIGN = 8
 
 
@@ -100,7 +100,7 @@ def balanced_runs(count: int, chunk: int, workers: int) -> list[tuple[int, int, 
 
     Where ``chunk`` is a multiple of :data:`RUN_ALIGN`, every run's ``size`` is its rows padded up to a
     multiple of it (not a call of fewer than ``RUN_ALIGN // 2`` rows), so no run is a 1-row product, whose
-    kernels round differently: a row's result does not depend on ``workers`` (tests/test_runtime_threads.py).
+    kernels round differently: a row's result does not depend on ``workers`` (tests/test_runtime_load_and_chunks.py).
     """
     if count <= 0:
         return []
@@ -219,8 +219,9 @@ class OnnxModel:
         """The first output of running input ``name`` on ``x`` in runs of at most ``chunk`` rows (axis 0),
         concatenated; the runs are :func:`balanced_runs` for :attr:`workers`.
 
-        Up to :attr:`workers` runs are in flight at once (:meth:`run_tasks`); each run's rows come out the
-        same whatever its size (it has at least :data:`RUN_ALIGN` rows, or is the call's only run).
+        Up to :attr:`workers` runs are in flight at once (:meth:`run_tasks`). A row comes out the same whatever
+        the split: a chunk below :data:`RUN_ALIGN` splits the same way for every worker count, and with a multiple
+        of it every run has at least :data:`RUN_ALIGN` rows or is the call's only run.
         """
         runs = balanced_runs(len(x), chunk, self.workers)
         out: list[np.ndarray | None] = [None] * len(runs)
