@@ -74,15 +74,10 @@ def graph_chunk(sess, default: int) -> int:
 
 def runtime_feeds(x: np.ndarray, chunk: int) -> list[np.ndarray]:
     """The inputs of the decoder runs the runtime makes of ``x`` on 1 thread with runs of at most ``chunk``
-    frames (:func:`facemotion_runtime.session.balanced_runs`, zero rows padding a run to its size)."""
-    from facemotion_runtime.session import balanced_runs
+    frames (:func:`facemotion_runtime.session.run_inputs`, zero rows padding a run to its size)."""
+    from facemotion_runtime.session import run_inputs
 
-    feeds = []
-    for start, stop, size in balanced_runs(len(x), chunk, 1):
-        part = x[start:stop]
-        feeds.append(part if size == len(part) else
-                     np.concatenate([part, np.zeros((size - len(part),) + x.shape[1:], x.dtype)]))
-    return feeds
+    return [feed for _, _, feed in run_inputs(x, chunk, 1)]
 
 
 def decode_peers(setup, graphs: dict[str, Path], repeats: int, chunk: int) -> dict:

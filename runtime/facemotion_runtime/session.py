@@ -117,6 +117,18 @@ def balanced_runs(count: int, chunk: int, workers: int) -> list[tuple[int, int, 
     return out
 
 
+def run_inputs(x: np.ndarray, chunk: int, workers: int) -> list[tuple[int, int, np.ndarray]]:
+    """``(start, stop, input)`` per run of :func:`balanced_runs` over the rows of ``x``: the input is
+    ``x[start:stop]``, followed by zero rows up to the run's size (an aligned run is faster than a shorter one)."""
+    out = []
+    for start, stop, size in balanced_runs(len(x), chunk, workers):
+        part = x[start:stop]
+        if size > len(part):
+            part = np.concatenate([part, np.zeros((size - len(part),) + x.shape[1:], x.dtype)])
+        out.append((start, stop, part))
+    return out
+
+
 class OnnxModel:
     """An ONNX model file and its (lazy) inference session.
 
@@ -223,14 +235,11 @@ class OnnxModel:
         the split: a chunk below :data:`RUN_ALIGN` splits the same way for every worker count, and with a multiple
         of it every run has at least :data:`RUN_ALIGN` rows or is the call's only run.
         """
-        runs = balanced_runs(len(x), chunk, self.workers)
+        runs = run_inputs(x, chunk, self.workers)
         out: list[np.ndarray | None] = [None] * len(runs)
 
         def task(i: int) -> None:
-            start, stop, size = runs[i]
-            feed = x[start:stop]
-            if size > stop - start:  # padded with zero rows: an aligned run is faster than a shorter one
-                feed = np.concatenate([feed, np.zeros((size - (stop - start),) + x.shape[1:], x.dtype)])
+            start, stop, feed = runs[i]
             out[i] = self.run(None, {name: feed})[0][:stop - start]
 
         self.run_tasks(task, len(runs))
