@@ -5,7 +5,8 @@ Graphs (each exported into a temp folder, never models/): ``plain`` (the module 
 graph), ``fast`` (:class:`export.fast_graph.FastS2D`, shipped as models/decoder.onnx before the fused graph)
 and ``fused`` (:mod:`export.fused_graph`, what ``export.export_decoder`` writes now); decode only, two measured
 alternatives to ``fused``: ``fused_vbc`` (the same graph in the layout it had before issue 13 goal 2: frames before channels, see
-:func:`export.fused_graph.fused_model`) and
+:func:`export.fused_graph.fused_model`), ``fused_mesh_order`` (and ``fused_small_mesh_order``: the same graph with its
+last level in mesh order, as before that level was sorted by its number of terms, :func:`export.fused_graph.fuse`) and
 ``sparse_fed`` (:mod:`benchmarks.sparse_graph`: ``SparseToDenseMatMul`` with CSR matrices fed at run time).
 Faces: ``procedural``
 (the benchmark's untrained S2D-Dec on the procedural face, 5,094 vertices, :func:`benchmarks.bench_models.
@@ -48,7 +49,7 @@ from export.fused_graph import DECODE_CHUNK as FUSED_CHUNK
 from .peers import runtime_feeds
 
 GRAPHS = ("plain", "fast", "fused")
-DECODE_ONLY = ("fused_vbc", "sparse_fed")
+DECODE_ONLY = ("fused_vbc", "fused_mesh_order", "sparse_fed")
 CHUNKS = (8, 16, 30, 32)  # extra run sizes timed for the fused graph
 LABELS = ["neutral", "high_smile"]
 FRAMES = 30
@@ -141,19 +142,28 @@ def _decode_with(run, x: np.ndarray, chunk: int) -> None:
         run(feed)
 
 
-def decode_only(module, out: Path) -> dict:
-    """``{name: (run(x) -> displacements, onnx path or None)}`` of :data:`DECODE_ONLY` on ``module``'s weights."""
+def decode_only(module, out: Path, small=None) -> dict:
+    """``{name: (run(x) -> displacements, onnx path or None)}`` of :data:`DECODE_ONLY` on ``module``'s weights
+    (and ``fused_small_mesh_order`` on ``small``'s, if given)."""
     import onnx
 
     from export.fused_graph import fuse, fused_model
 
     from .sparse_graph import SparseFedDecoder
 
-    path = out / "fused_vbc.onnx"
-    onnx.save_model(fused_model(fuse(module), layout="vbc"), str(path))
-    vbc = _session(path)
-    return {"fused_vbc": (lambda x: vbc.run(None, {"landmark_displacement": x})[0], path),
+    def graph(name: str, model) -> tuple:
+        path = out / f"{name}.onnx"
+        onnx.save_model(model, str(path))
+        sess = _session(path)
+        return lambda x: sess.run(None, {"landmark_displacement": x})[0], path
+
+    runs = {"fused_vbc": graph("fused_vbc", fused_model(fuse(module), layout="vbc")),
+            # the last level in mesh order, as before issue 13 sorted it (export.fused_graph.fuse)
+            "fused_mesh_order": graph("fused_mesh_order", fused_model(fuse(module, sort_last=False))),
             "sparse_fed": (SparseFedDecoder(fuse(module)).run, None)}
+    if small is not None:
+        runs["fused_small_mesh_order"] = graph("fused_small_mesh_order", fused_model(fuse(small, sort_last=False)))
+    return runs
 
 
 def floors() -> dict:
@@ -182,10 +192,12 @@ def bench_face(name: str, repeats: int, models: Path, work: Path) -> dict:
     sessions = {g: _session(p) for g, p in graphs.items()}
     ref = sessions["plain"].run(None, {"landmark_displacement": x[:BYTES_BATCH]})[0]
     res: dict = {"note": note, "num_vertices": face.num_vertices, "graphs": {}}
-    extra = decode_only(module, graphs["fused"].parent)
+    extra = decode_only(module, graphs["fused"].parent, small)
     for g, (run, path) in extra.items():
-        res["graphs"][g] = {"parity_mm_vs_plain": float(np.abs(run(x[:BYTES_BATCH]) - ref).max()),
-                            "decode_chunk": FUSED_CHUNK}
+        out = run(x[:BYTES_BATCH])
+        if g == "fused_small_mesh_order":  # other weights: against the shipped-layout graph of the same weights
+            out = out - sessions["fused_small"].run(None, {"landmark_displacement": x[:BYTES_BATCH]})[0] + ref
+        res["graphs"][g] = {"parity_mm_vs_plain": float(np.abs(out - ref).max()), "decode_chunk": FUSED_CHUNK}
         if path is not None:
             res["graphs"][g] |= {"flops_per_frame": decoder_flops_per_frame(path)["total"],
                                  "nodes": len(onnx.load(str(path)).graph.node),
@@ -236,6 +248,10 @@ def bench_face(name: str, repeats: int, models: Path, work: Path) -> dict:
         r["decode_speedup_vs_fused"] = fused["decode_ms"]["cpu"] / r["decode_ms"]["cpu"]
         if "transition_ms" in r:
             r["transition_speedup_vs_fast"] = fast["transition_ms"]["cpu"] / r["transition_ms"]["cpu"]
+    # the sorted last level against the same graph in mesh order (full size, and the smaller decoder)
+    res["sorted_last_level_speedup"] = {
+        g: res["graphs"][f"{g}_mesh_order"]["decode_ms"]["cpu"] / res["graphs"][g]["decode_ms"]["cpu"]
+        for g in ("fused", "fused_small") if f"{g}_mesh_order" in res["graphs"]}
     return res
 
 
@@ -279,6 +295,8 @@ def report(res: dict) -> str:
         fu = f["graphs"]["fused"]
         lines.append("fused at other run sizes: " + ", ".join(
             f"{c}: {fu[f'decode_chunk_{c}_ms']['cpu']:.1f}" for c in CHUNKS) + " CPU ms")
+        lines.append("sorted last level vs mesh order (decode): " + ", ".join(
+            f"{g} {v:.3f}x" for g, v in f["sorted_last_level_speedup"].items()))
     return "\n".join(lines)
 
 

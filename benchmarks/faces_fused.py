@@ -107,7 +107,7 @@ def fused_decoder_onnx(setup: Setup, module=None) -> Path | None:
     h = hashlib.sha256()
     for t in module.state_dict().values():
         h.update(t.detach().cpu().numpy().tobytes())
-    h.update(f"constant-channel-vcb-{BLOCK}-{DECODE_CHUNK}".encode())  # the graph's settings: a new setting, a new file
+    h.update(f"constant-channel-vcb-sorted-last-{BLOCK}-{DECODE_CHUNK}".encode())  # the graph's settings: a new setting, a new file
     path = bench_cache() / f"fused-decoder-{h.hexdigest()[:12]}.onnx"
     if not path.is_file():
         with torch.no_grad():

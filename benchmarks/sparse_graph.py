@@ -48,6 +48,8 @@ def sparse_model(f):
         x = node("Elu", [y], f"h{i}", alpha=f.elu_alpha) if lv.activation else y
     v = f.num_vertices
     x = node("Reshape", [x, const("v_3_b", np.array([v, 3, -1]), np.int64)], "y_v3b")
+    if f.output_rows is not None:  # the last level's rows back in mesh order, as in the fused graph
+        x = node("Gather", [x, const("mesh_rows", f.output_rows, np.int32)], "y_mesh", axis=0)
     node("Transpose", [x], "displacement", perm=[2, 0, 1])
     graph = helper.make_graph(
         nodes, "s2d_sparse_fed",

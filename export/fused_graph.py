@@ -32,10 +32,13 @@ Transpose at the end. ``fused_model(..., layout="vbc")`` still writes the old la
 The sparse product ``A_k Z``: cut into blocks of about :data:`BLOCK` gathered floats per frame, each one
 ``Gather`` of its ``K_b`` rows per fine vertex (``K_b`` = the block's most terms, zero-weight padding) to
 ``(V_b, K_b, B * C_out)`` and one batched ``MatMul`` with its ``(V_b, 1, K_b)`` weights (+ the ELU, while the
-block is in the caches); a ``Concat`` joins the blocks. The fine vertices of the hidden levels are sorted
-by their number of terms (stable, so vertices of one count stay in mesh order; the order is folded into the
-next level's row indices), which makes the blocks' padding small; the last level stays in mesh order (sorting
-it too was no faster, see below). Alternatives
+block is in the caches); a ``Concat`` joins the blocks. The fine vertices of every level are sorted by their
+number of terms (stable, so vertices of one count stay in mesh order), which makes the blocks' padding small;
+the order is folded into the next level's row indices, and the last level's into one ``Gather`` of whole
+vertices back to mesh order before the output Transpose (:attr:`FusedDecoder.output_rows`). In mesh order the
+last level stored 22 % more terms than it has (zero-weight padding), sorted 1.7 %; side by side (issue 13,
+``fused_mesh_order`` in ``python -m benchmarks.decoder_graphs``) the sorted graph decodes faster, most on the
+smaller decoder whose last level is the largest share of the run (docs/results/decoder_graphs.json). Alternatives
 measured and dropped (side by side with this graph, on the 5k and 11k faces): ``Mul`` +
 ``ReduceSum`` over either axis, one weighted ``Gather`` per term, ``FusedMatMul`` (transA), a dense ``A_k``
 for the coarse levels, dense tiles of 2-16 fine vertices sharing their gathered rows, bias Adds instead of
@@ -45,8 +48,7 @@ either layout): onnxruntime's ``SparseToDenseMatMul`` (contrib) with each ``A_k`
 for any one of them: slower than the blocked Gathers at every level, ~2x in all (``sparse_fed`` in
 ``benchmarks.decoder_graphs``, :mod:`benchmarks.sparse_graph`, also in the ``(V, C, B)`` layout, 5k and 11k); ``Z`` of the last level as one GEMM
 ``(V*B, C_in) x (C_in, S*3)`` + Transpose; block-diagonal weights so that 2-8 fine vertices share one MatMul
-(fewer, larger kernels); the last level sorted by its number of terms too (its un-permutation folded into the
-output Gather: 18 % fewer gathered rows there, the same time); per-block output transposes + one Concat
+(fewer, larger kernels); per-block output transposes + one Concat
 instead of the output reorder; the ELU as ``Max(x, Exp(Min(x, 0)) - 1)`` (the ELU is ~15 % of a run: an
 ablation without it; the four kernels took the same time); the first level as one dense MatMul (1-3 %, within
 noise); onnxruntime's graph-optimisation levels, arena and memory-pattern options;
@@ -83,8 +85,8 @@ class FusedLevel:
 
     weight: np.ndarray  # (S, C_in + 1, C_out [+ 1]) float64, Z_s = h @ weight[s]; +1: the constant channel
     rows: np.ndarray  # (V_fine, K) int64 into the S * V_coarse rows of Z (row s * V_coarse + c'), padded
-    # (c' = where coarse vertex c sits in the previous level's output; output rows: hidden levels sorted by
-    # their number of terms, the last level in mesh order)
+    # (c' = where coarse vertex c sits in the previous level's output; output rows sorted by their number of
+    # terms, see FusedDecoder.output_rows for the last level)
     values: np.ndarray  # (V_fine, K) float64, 0 in the padding
     num_coarse: int
     activation: bool  # ELU after (all but the last level), which also carries the constant channel
@@ -119,6 +121,9 @@ class FusedDecoder:
     num_coarsest: int
     levels: list[FusedLevel] = field(default_factory=list)
     elu_alpha: float = 1.0
+    #: (N,) int: the last level's output row of each mesh vertex (its rows are sorted by their number of terms
+    #: like the hidden levels'); None: the last level is in mesh order
+    output_rows: np.ndarray | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -172,8 +177,11 @@ def _fold_level(conv, up, num_coarse: int) -> tuple[np.ndarray, np.ndarray]:
     return rows, vals
 
 
-def fuse(s2d) -> FusedDecoder:
-    """Fold a (trained) ``S2DDecoder``'s weights into a :class:`FusedDecoder` (float64)."""
+def fuse(s2d, sort_last: bool = True) -> FusedDecoder:
+    """Fold a (trained) ``S2DDecoder``'s weights into a :class:`FusedDecoder` (float64).
+
+    ``sort_last=False`` keeps the last level in mesh order (no ``output_rows``): the graph before issue 13's
+    sorted last level, kept for ``python -m benchmarks.decoder_graphs``' side-by-side timing."""
     import torch
 
     if not isinstance(s2d.act, torch.nn.ELU):
@@ -196,15 +204,16 @@ def fuse(s2d) -> FusedDecoder:
         nc = s2d.convs[k - 1].num_vertices
         rows, vals = _fold_level(conv, up, nc)
         rows = (rows // nc) * nc + coarse_pos[rows % nc]  # into the previous level's (sorted) rows
-        # hidden levels: rows sorted by their number of terms (tight blocks; folded into the next level's
-        # rows); the last level stays in mesh order (measured faster than sorting it and un-permuting)
-        terms = np.count_nonzero(vals, axis=1)
-        order = np.argsort(terms, kind="stable") if k < last else np.arange(len(vals))
+        # rows sorted by their number of terms (tight blocks), the order folded into the next level's rows
+        # (the last level's: into the output, ``output_rows``)
+        order = (np.argsort(np.count_nonzero(vals, axis=1), kind="stable") if k < last or sort_last
+                 else np.arange(len(vals)))
         coarse_pos = np.empty_like(order)
         coarse_pos[order] = np.arange(len(order))
         scale = float(s2d.out_scale) if k == last else 1.0
         weight = _with_constant(_conv_weight(conv) * scale, _np(conv.linear.bias) * scale, carry=k < last)
         fused.levels.append(FusedLevel(weight, rows[order], vals[order], nc, activation=k < last))
+    fused.output_rows = coarse_pos if last > 0 and sort_last else None
     return fused
 
 
@@ -221,7 +230,7 @@ def reference_forward(f: FusedDecoder, landmark_displacement: np.ndarray) -> np.
         z = np.einsum("bci,sio->bsco", h, lv.weight).reshape(b, -1, lv.weight.shape[2])  # rows s * Vc + c
         y = np.einsum("vk,bvko->bvo", lv.values, z[:, lv.rows])
         h = _elu(y, f.elu_alpha) if lv.activation else y
-    return h
+    return h if f.output_rows is None else h[:, f.output_rows]
 
 
 def flops_per_frame(f: FusedDecoder, block: int = BLOCK) -> dict[str, int]:
@@ -289,8 +298,10 @@ def fused_model(f: FusedDecoder, *, block: int = BLOCK, input_name: str = "landm
             parts.append(node("Elu", [p], f"h{i}_{j}", alpha=f.elu_alpha) if lv.activation else p)
         x = parts[0] if len(parts) == 1 else node("Concat", parts, f"h{i}", axis=0)  # (V, 1, B*Cout)
     v = f.num_vertices
-    if layout == "vcb":  # (V, 3, B) -> (B, V, 3)
+    if layout == "vcb":  # (V, 3, B) [-> mesh order] -> (B, V, 3)
         x = node("Reshape", [x, const("v3b", np.array([v, 3, -1]), np.int64)], "y_v3b")
+        if f.output_rows is not None:
+            x = node("Gather", [x, const("mesh_rows", f.output_rows, np.int32)], "y_mesh", axis=0)
         node("Transpose", [x], output_name, perm=[2, 0, 1])
     else:
         # (V, B, 3) -> (B, V, 3) as one Gather of 3-float rows (row v * B + b): faster than a Transpose here
@@ -299,7 +310,8 @@ def fused_model(f: FusedDecoder, *, block: int = BLOCK, input_name: str = "landm
         frames = node("Range", [const("r0", np.array(0), np.int64), node("Squeeze", [batch], "batch_scalar"),
                                 const("r1", np.array(1), np.int64)], "frames")
         frames = node("Unsqueeze", [frames, const("u1", np.array([1]), np.int64)], "frames_col")  # (B, 1)
-        index = node("Add", [node("Mul", [const("vertex", np.arange(v)[None, :], np.int64), batch], "vertex_rows"),
+        rows = np.arange(v) if f.output_rows is None else f.output_rows  # each mesh vertex's output row
+        index = node("Add", [node("Mul", [const("vertex", rows[None, :], np.int64), batch], "vertex_rows"),
                              frames], "out_rows")  # (B, V): v * B + b
         x = node("Reshape", [x, const("row3", np.array([-1, 3]), np.int64)], "y_rows")
         node("Gather", [x, index], output_name, axis=0)

@@ -96,7 +96,8 @@ def reference_onnx(decoder, face, tmp_path_factory):
 def test_fused_graph_matches_the_reference_graph(decoder, reference_onnx, block, layout):
     model = fused_model(fuse(decoder), block=block, layout=layout)
     gathers = sum(n.op_type == "Gather" for n in model.graph.node)
-    one_per_level = len(fuse(decoder).levels) + (layout == "vbc")  # + the output reorder of the (V, B, C) layout
+    one_per_level = len(fuse(decoder).levels) + 1  # + the output's return to mesh order (and, in the (V, B, C)
+    # layout, to (B, V, 3)), one Gather
     assert gathers > one_per_level if block < 10**9 else gathers == one_per_level
     assert not {n.op_type for n in model.graph.node} & FORBIDDEN_OPS
     worst = 0.0
@@ -194,7 +195,8 @@ def test_fused_export_declares_the_run_size_the_runtime_uses(decoder, face, tmp_
 
 def test_fused_graph_computes_z_per_coarse_vertex_with_frames_last(decoder):
     """The ``(V, C, B)`` layout: each level's Z is one MatMul of the transposed conv weight ``(S * C_out, C_in)``
-    with ``h (V_coarse, C_in, B)``, and the output is reordered by one Transpose (no Gather of 3-float rows)."""
+    with ``h (V_coarse, C_in, B)``, and the output is reordered by one Gather of whole vertices (mesh order) and
+    one Transpose (no Gather of 3-float rows)."""
     f = fuse(decoder)
     model = fused_model(f)
     inits = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
@@ -205,6 +207,24 @@ def test_fused_graph_computes_z_per_coarse_vertex_with_frames_last(decoder):
         np.testing.assert_allclose(inits[z.input[0]][cout:2 * cout], lv.weight[1].T.astype(np.float32))
     last = next(n for n in model.graph.node if n.output[0] == "displacement")
     assert last.op_type == "Transpose" and list(last.attribute[0].ints) == [2, 0, 1]
+    mesh = next(n for n in model.graph.node if n.output[0] == last.input[0])
+    assert mesh.op_type == "Gather" and inits[mesh.input[1]].shape == (5094,)
+
+
+def test_every_level_is_sorted_so_its_blocks_pad_little(decoder):
+    """Each level's rows are sorted by their number of terms, the last level's too (its output goes back to mesh
+    order through ``output_rows``, a permutation), so the blocks store few zero-weight terms."""
+    f = fuse(decoder)
+    assert np.array_equal(np.sort(f.output_rows), np.arange(5094))
+    assert not np.array_equal(f.output_rows, np.arange(5094))  # the mesh order is not the sorted one
+    stored, terms = [], []
+    for lv in f.levels:
+        t = np.count_nonzero(lv.values, axis=1)
+        assert np.all(np.diff(t) >= 0)
+        stored.append(sum((hi - lo) * k for lo, hi, k in lv.blocks()))
+        terms.append(int(t.sum()))
+    assert stored[-1] <= 1.03 * terms[-1]  # in mesh order the last level stored ~22 % more (the padding)
+    assert sum(stored) <= 1.05 * sum(terms)  # a few blocks of the smallest levels pad more
 
 
 def test_sparse_fed_alternative_is_the_same_function(decoder):
