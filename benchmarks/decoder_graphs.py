@@ -283,13 +283,13 @@ def report(res: dict) -> str:
         fl = f["floors"]
         lines.append(f"\n{face} ({f['num_vertices']} vertices; {f['note']}); sgemm peak {fl['sgemm_gflops']:.1f} GFLOP/s, "
                      f"copy {fl['copy_gbps']:.1f} GB/s")
-        lines.append(f"{'graph':16s} {'nodes':>5s} {'parity mm':>9s} {'chunk':>5s} {'decode':>15s} {'transition':>15s} "
+        lines.append(f"{'graph':22s} {'nodes':>5s} {'parity mm':>9s} {'chunk':>5s} {'decode':>15s} {'transition':>15s} "
                      f"{'MFLOP/fr':>8s} {'MB/fr':>6s} {'sgemm fl.':>9s} {'bw fl.':>6s}")
         for g, r in f["graphs"].items():
             tr = r.get("transition_ms")
             fl = (f"{r['flops_per_frame'] / 1e6:8.2f} {r['bytes_per_frame'] / 1e6:6.2f} {r['sgemm_floor_fraction']:9.3f} "
                   f"{r['bandwidth_floor_fraction']:6.3f}" if "flops_per_frame" in r else f"{'n/a':>8s}")
-            lines.append(f"{g:16s} {r.get('nodes', 0):5d} {r['parity_mm_vs_plain']:9.1e} {r['decode_chunk']:5d} "
+            lines.append(f"{g:22s} {r.get('nodes', 0):5d} {r['parity_mm_vs_plain']:9.1e} {r['decode_chunk']:5d} "
                          f"{r['decode_ms']['cpu']:7.1f} ({r['decode_ms']['wall']:5.1f}) "
                          + (f"{tr['cpu']:7.1f} ({tr['wall']:5.1f}) " if tr else f"{'n/a':>15s} ") + fl)
         fu = f["graphs"]["fused"]
