@@ -195,7 +195,10 @@ def floors_section(r: dict) -> list[str]:
           "broadcast MatMul `W^T (S C_out, C_in) x h (V, C_in, B)` whose rows are contiguous `(C_out, B)` blocks, "
           "instead of `S` GEMMs with `N = C_out` (3 on the last level) in the `(V, B, C)` layout, and the output "
           "needs one Transpose (`python -m benchmarks.decoder_graphs`: `fused` against `fused_vbc`, "
-          "docs/results/decoder_graphs.json). onnxruntime's `SparseToDenseMatMul` (contrib) skips the gathered copy, "
+          "docs/results/decoder_graphs.json), and sorting every level's fine vertices by their number of terms, "
+          "the last level's too, which then goes back to mesh order in one Gather of whole vertices: its blocks "
+          "store 1.7 % zero-weight padding instead of 22 % (`fused` against `fused_mesh_order` in the same "
+          "benchmark). onnxruntime's `SparseToDenseMatMul` (contrib) skips the gathered copy, "
           "but onnxruntime turns a sparse initializer into a dense one when it loads a model; fed at run time as "
           "a CSR or COO `SparseTensor` it was slower than the blocked Gathers, on every level "
           "(`sparse_fed` in the same benchmark), so the decoder contract stays dense.", ""]
