@@ -10,7 +10,7 @@ import pytest
 from _standins import add_arkit_kinds, cached_models, standin_arkit_rig
 from facemotion_runtime import FaceMotion
 from facemotion_runtime.arkit_names import ARKIT_INDEX, ARKIT_NAMES
-from facemotion_runtime.errors import InputError, ModelError
+from facemotion_runtime.errors import FaceMotionError, InputError, ModelError
 from facemotion_runtime.sequence import Sequence
 
 LABELS = ["neutral", "high_smile", "mouth_open", "neutral"]
@@ -113,6 +113,32 @@ def test_bad_decoders_section_is_a_model_error(kinds_dir, tmp_path):
     (bad / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ModelError, match="decoders section"):
         FaceMotion.load(bad)
+
+
+@pytest.mark.parametrize("kind", ["s2d", "linear", "rig"])
+@pytest.mark.parametrize(("bad", "found"), [(np.nan, "NaN or inf"), (1e12, "a coordinate of")])
+def test_frames_a_decoder_got_wrong_are_one_model_error(kinds_dir, kind, bad, found):
+    """Every kind checks the frames it makes (``decode_onto``; the sequence does not scan them again): a decoder
+    whose output is NaN or absurdly large is named, not passed on as a face."""
+    fm = FaceMotion.load(kinds_dir, threads=2, decoder=kind)
+    assert np.isfinite(fm.generate(LABELS, seed=1, frames=10).vertices).all()
+    if kind == "s2d":  # past the onnxruntime run's own NaN check: the refinement, say
+        refine = fm.decoder.refine
+        fm.decoder.refine = lambda dense, d: refine(dense, d) + np.float32(bad)
+    else:  # the shapes' product, block by block in its workers
+        for block in fm.decoder.matmul.blocks:
+            block *= np.float32(bad)
+    with pytest.raises(ModelError, match=f"the {kind} decoder produced {found}"):
+        fm.generate(LABELS, seed=1, frames=10)
+
+
+def test_sequence_checks_its_vertices_unless_told_they_were_checked():
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    v = np.zeros((2, 4, 3), np.float32)
+    v[1, 2, 0] = np.nan
+    with pytest.raises(FaceMotionError, match="NaN or inf"):
+        Sequence(v, f, [0])
+    assert np.isnan(Sequence(v, f, [0], checked=True).vertices).sum() == 1  # the caller's word: no scan
 
 
 def test_sequence_rejects_bad_blendshapes():

@@ -49,6 +49,23 @@ def test_blocks_compute_the_reference_and_do_not_depend_on_the_workers(frames):
                               out), workers
 
 
+@pytest.mark.parametrize(("bad", "found"), [(np.nan, "NaN or inf"), (1e12, "a coordinate of")])
+@pytest.mark.parametrize("workers", [1, 3])
+def test_a_block_beyond_the_bound_is_named_by_its_worker(bad, found, workers):
+    """``check``: each block's worker checks what it computed (finite, within the coordinate bound), so the
+    frames need no scan afterwards; a bad block anywhere is one ModelError naming the source."""
+    from facemotion_runtime.errors import ModelError
+
+    shapes, spread, c, x, base = _problem(4)
+    model = LinearFitModel(shapes, spread, workers=workers, block=1000)
+    good = model(c, x, base.reshape(-1), check="the linear decoder")
+    assert np.array_equal(good, model(c, x, base.reshape(-1)))  # checking changes nothing
+    shapes[:, 3 * 2200] = bad  # one vertex of the last block
+    with pytest.raises(ModelError, match=f"the linear decoder produced {found}"):
+        LinearFitModel(shapes, spread, workers=workers, block=1000)(c, x, base.reshape(-1), check="the linear decoder")
+    LinearFitModel(shapes, spread, workers=workers, block=1000)(c, x, base.reshape(-1))  # unchecked: no error
+
+
 def test_no_frames_and_mismatched_shapes():
     shapes, spread, c, x, _ = _problem(3, n=50)
     model = LinearFitModel(shapes, spread)

@@ -214,14 +214,14 @@ class FaceMotion:
     def _frames(self, track: np.ndarray, neutral: Mesh, labels: list[str], fps: float,
                 chunk: int) -> Iterator[Sequence]:
         lm = neutral.vertices[self.landmark_indices]
-        fitted = getattr(neutral, "fitted", None)  # a fitted face: each chunk is mapped to the user's mesh
+        fitted = getattr(neutral, "fitted", None)  # a fitted face: each chunk mapped to the user's mesh, re-checked
         _, faces, out_lm = output_topology(neutral)
         for i in range(0, len(track), chunk):
             ld = (track[i:i + chunk] - lm).astype(np.float32)
             v, weights = self.decoder.decode_onto(neutral.vertices, ld, self.decode_chunk)
             yield Sequence(v if fitted is None else fitted.map(v), faces,
                            self.landmark_indices if out_lm is None else out_lm, labels[i:i + chunk], fps,
-                           blendshapes=weights, uv=getattr(fitted, "uv", None))
+                           blendshapes=weights, uv=getattr(fitted, "uv", None), checked=fitted is None)
             del v, weights  # a chunk the consumer dropped is freed before the next is decoded
 
     def _total(self, labels: Seq[str], frames: int, num_vertices: int | None = None) -> int:

@@ -43,6 +43,7 @@ from .arkit_solve import BoundedLeastSquares
 from .errors import InputError, ModelError
 from .landmark_fit import LandmarkFit, load_landmark_fit
 from .linear_fit_model import LinearFitModel
+from .mesh_io import check_decoded
 from .motion import displace
 from .onnx_matmul import MatMulModel
 from .surface_smooth import MeshLaplacian
@@ -90,13 +91,23 @@ class Decoder:
 
     def evaluate(self, weights: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
         """Dense displacements (T, N, 3) float32 of ARKit weights / coefficients (T, 52) on the rig's shapes;
-        with ``base`` (N, 3), the frames ``base + displacements`` (:func:`~.motion.displace`) instead."""
+        with ``base`` (N, 3), the frames ``base + displacements`` (:func:`~.motion.displace`) instead, checked
+        as :meth:`decode_onto` says (by the product's workers, block by block)."""
         rig = self._need_rig()
         if self.matmul is None:
             d = rig.evaluate(weights)
-            return d if base is None else displace(base, d)
+            return d if base is None else self._checked(displace(base, d))
         offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
-        return self.matmul(weights, offset).reshape(-1, rig.num_vertices, 3)
+        return self.matmul(weights, offset, None if base is None else self.source).reshape(-1, rig.num_vertices, 3)
+
+    @property
+    def source(self) -> str:
+        """How errors name this decoder."""
+        return f"the {self.kind} decoder"
+
+    def _checked(self, frames: np.ndarray) -> np.ndarray:
+        check_decoded(frames, self.source)
+        return frames
 
     def refine(self, dense: np.ndarray, landmark_displacement: np.ndarray) -> np.ndarray:
         """The fixed steps after the decode: smoothing (``settings["smooth"]``, with a :attr:`laplacian`),
@@ -156,11 +167,13 @@ class Decoder:
     def decode_onto(self, base: np.ndarray, landmark_displacement: np.ndarray,
                     chunk: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """(frames ``base + dense`` (T, N, 3) float32, ARKit weights or None): :meth:`decode_frames` played
-        on the neutral ``base`` (N, 3)."""
+        on the neutral ``base`` (N, 3). The frames are checked finite and within the coordinate bound
+        (:func:`~.mesh_io.check_decoded`: :class:`ModelError` otherwise), so the API's sequences need not
+        scan them again; the ``linear`` and ``rig`` kinds check each block in the worker that computes it."""
         dense, weights = self.decode_frames(landmark_displacement, chunk)
         if dense.dtype == np.float32 and dense.base is None and dense.flags.writeable and dense.flags.c_contiguous:
-            return np.add(dense, np.asarray(base, np.float32), out=dense), weights  # a fresh array: in place
-        return displace(base, dense), weights
+            return self._checked(np.add(dense, np.asarray(base, np.float32), out=dense)), weights  # in place
+        return self._checked(displace(base, dense)), weights
 
     def blendshapes(self, landmark_displacement: np.ndarray, dense: np.ndarray) -> np.ndarray | None:
         """ARKit weights (T, 52) float32 in [0, 1] of frames already decoded to ``dense`` (None: no rig)."""
@@ -237,9 +250,9 @@ class LinearDecoder(Decoder):
             return self.evaluate(c, base)
         if self.fused is None:  # numpy's BLAS (the benchmark's old-behaviour check)
             d = self.landmark_fit.apply(self._need_rig().evaluate(c), landmark_displacement)
-            return d if base is None else displace(base, d)
+            return d if base is None else self._checked(displace(base, d))
         offset = None if base is None else np.asarray(base, np.float32).reshape(-1)
-        return self.fused(c, landmark_displacement, offset).reshape(len(c), -1, 3)
+        return self.fused(c, landmark_displacement, offset, None if base is None else self.source).reshape(len(c), -1, 3)
 
     def decode_frames(self, landmark_displacement: np.ndarray,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mesh_io import check_decoded
 from .onnx_matmul import BytesModel
 from .onnx_proto import int64_tensor, model_bytes, node, value_info
 
@@ -71,9 +72,12 @@ class LinearFitModel:
     def workers(self) -> int:
         return self.model.workers
 
-    def __call__(self, c: np.ndarray, x: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, c: np.ndarray, x: np.ndarray, offset: np.ndarray | None = None,
+                 check: str | None = None) -> np.ndarray:
         """Frames (T, 3N) float32 of coefficients ``c`` (T, S), landmark displacements ``x`` (T, K, 3) and
-        ``offset`` (3N,) (None: zeros, the displacements themselves)."""
+        ``offset`` (3N,) (None: zeros, the displacements themselves). ``check``: the source to name when a
+        block is not finite or beyond the coordinate bound (:func:`~.mesh_io.check_decoded`, run by the
+        block's worker); None: unchecked."""
         c = np.ascontiguousarray(np.atleast_2d(c), dtype=np.float32)
         xt = np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 2, 1))  # (T, 3, K)
         add = self._zeros if offset is None else np.asarray(offset, np.float32).reshape(-1)
@@ -84,8 +88,11 @@ class LinearFitModel:
         def task(i: int) -> None:
             v = self.vertices[i]
             cols = slice(3 * v.start, 3 * v.stop)
-            out[:, cols] = self.model.run(None, {"c": c, "x": xt, "shapes": self.shape_blocks[i],
-                                                 "spread": self.spread_blocks[i], "offset": add[cols]})[0]
+            block = self.model.run(None, {"c": c, "x": xt, "shapes": self.shape_blocks[i],
+                                          "spread": self.spread_blocks[i], "offset": add[cols]})[0]
+            if check is not None:
+                check_decoded(block, check)
+            out[:, cols] = block
 
         self.model.run_tasks(task, len(self.vertices))
         return out

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path
-from .errors import MeshError, TopologyError
+from .errors import MeshError, ModelError, TopologyError
 from .ply_fast import check_header, read_binary_ply
 
 MESH_SUFFIXES = (".obj", ".ply")
@@ -45,6 +45,24 @@ def faces_hash(faces: np.ndarray, num_vertices: int) -> str:
     return h.hexdigest()[:16]
 
 
+def coordinate_peak(values: np.ndarray) -> float:
+    """The largest ``|x|`` of a non-empty array: NaN if it holds a NaN, inf if an inf (no temporary of its size)."""
+    return max(float(values.max()), -float(values.min()))
+
+
+def check_decoded(frames: np.ndarray, source: str) -> None:
+    """Raise :class:`ModelError` unless ``frames`` that ``source`` computed (a decoder, on a checked face) are
+    finite and within :data:`MAX_COORDINATE`: the check a :class:`~.sequence.Sequence` makes of its vertices,
+    made where the frames are computed (each worker on its own block, while it is in the caches)."""
+    if not frames.size:
+        return
+    peak = coordinate_peak(frames)
+    if not np.isfinite(peak) or peak > MAX_COORDINATE:
+        found = "NaN or inf coordinates" if not np.isfinite(peak) else f"a coordinate of {peak:.3g}"
+        raise ModelError(f"{source} produced {found} (beyond {MAX_COORDINATE:.0e} on a checked face); "
+                         "reinstall facemotion-runtime or rebuild the models")
+
+
 def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
     """Reject vertex arrays that are not numeric (..., N, 3), N > 0, or that hold NaN/inf or absurd values.
 
@@ -55,7 +73,7 @@ def check_vertices(vertices: np.ndarray, where: str) -> np.ndarray:
     v = np.asarray(vertices)
     if v.dtype.kind not in "iuf" or v.ndim < 2 or v.shape[-1] != 3 or v.shape[-2] == 0:
         raise MeshError(f"{where}: vertices must be numbers of shape (N, 3) with N > 0, got {v.dtype} {v.shape}")
-    peak = max(float(v.max()), -float(v.min()))  # NaN propagates; no temporary of v's size
+    peak = coordinate_peak(v)
     if not np.isfinite(peak):
         raise MeshError(f"{where}: vertices hold NaN or inf coordinates; fix or re-export the mesh")
     if peak > MAX_COORDINATE:

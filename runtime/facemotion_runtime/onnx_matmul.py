@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mesh_io import check_decoded
 from .onnx_proto import model_bytes, node, value_info
 from .session import OnnxModel
 
@@ -63,9 +64,10 @@ class MatMulModel:
     def workers(self) -> int:
         return self.model.workers
 
-    def __call__(self, x: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, x: np.ndarray, offset: np.ndarray | None = None, check: str | None = None) -> np.ndarray:
         """``x`` (T, rows) @ the matrix (+ ``offset`` (cols,), added in float32 by the same worker) -> (T, cols)
-        float32."""
+        float32. ``check``: the source to name when a block is not finite or beyond the coordinate bound
+        (:func:`~.mesh_io.check_decoded`, run by the block's worker); None: unchecked."""
         x = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float32)
         out = np.empty((len(x), self.shape[1]), np.float32)
         if not len(x):
@@ -74,9 +76,12 @@ class MatMulModel:
 
         def task(i: int) -> None:
             cols = self.columns[i]
-            out[:, cols] = self.model.run(None, {"x": x, "W": self.blocks[i]})[0]
+            block = self.model.run(None, {"x": x, "W": self.blocks[i]})[0]
             if add is not None:
-                out[:, cols] += add[cols]
+                block += add[cols]
+            if check is not None:
+                check_decoded(block, check)
+            out[:, cols] = block
 
         self.model.run_tasks(task, len(self.blocks))
         return out

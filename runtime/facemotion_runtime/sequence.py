@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +37,13 @@ class Sequence:
     blendshapes: np.ndarray | None = None
     #: texture coordinates (N, 2) of the mesh, when it had them (a fitted face keeps its file's UVs)
     uv: np.ndarray | None = None
+    #: the vertices were already checked finite and within the coordinate bound where they were computed (the
+    #: runtime's decoders, :func:`~.mesh_io.check_decoded`; chunks of checked sequences): their scan is skipped
+    checked: InitVar[bool] = False
 
-    def __post_init__(self) -> None:
-        self.vertices = np.asarray(check_vertices(self.vertices, "sequence"), dtype=np.float32)
+    def __post_init__(self, checked: bool = False) -> None:
+        self.vertices = np.asarray(self.vertices if checked else check_vertices(self.vertices, "sequence"),
+                                   dtype=np.float32)
         if self.vertices.ndim != 3:
             raise InputError(f"sequence vertices must be (T, N, 3), got {self.vertices.shape}")
         self.faces = np.asarray(self.faces, dtype=np.int32)
@@ -137,7 +141,7 @@ def collect(chunks: Iterable[Sequence], total: int) -> Sequence:
     if out is None:
         return first
     return Sequence(out, first.faces, first.landmark_indices, labels, first.fps, first.units, blendshapes=weights,
-                    uv=first.uv)
+                    uv=first.uv, checked=True)  # every chunk was checked when it was made
 
 
 def concat(chunks: list[Sequence]) -> Sequence:
@@ -146,4 +150,4 @@ def concat(chunks: list[Sequence]) -> Sequence:
     weights = ([c.blendshapes for c in chunks] if all(c.blendshapes is not None for c in chunks) else None)
     return Sequence(np.concatenate([c.vertices for c in chunks]), first.faces, first.landmark_indices,
                     [lab for c in chunks for lab in c.labels], first.fps, first.units,
-                    blendshapes=None if weights is None else np.concatenate(weights), uv=first.uv)
+                    blendshapes=None if weights is None else np.concatenate(weights), uv=first.uv, checked=True)
