@@ -51,7 +51,7 @@ def measure(models: Path | None, rig_name: str, preset_name: str, subjects: int,
     """(results, arrays for the picture)."""
     from facemotion_runtime import FaceMotion
     from facemotion_runtime.arkit_rig import arkit_weights
-    from facemotion_runtime.decoders import open_decoder
+    from facemotion_runtime.decoder_open import open_decoder
 
     from export.build_kinds import PCA_FRAME_STEP, thin_data
     from export.score_kinds import score_kinds

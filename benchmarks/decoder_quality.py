@@ -3,7 +3,7 @@
 For each decoder kind of a models folder, on held-out frames of new synthetic subjects with clean ground
 truth (the frames :mod:`export.build_kinds` scores the kinds on: :func:`training.data.synth.heldout.
 heldout_frames`, 4 subjects, every 6th frame, seed 1000), through the runtime
-(:func:`facemotion_runtime.decoders.open_decoder`), ``before`` (``refine=False``: the decoder as trained)
+(:func:`facemotion_runtime.decoder_open.open_decoder`), ``before`` (``refine=False``: the decoder as trained)
 and ``after`` (as the bundle ships it: S2D-Dec's smoothing steps and the landmark fit):
 
 * ``dense_mm``: mean per-vertex error; ``off_landmark_mm``: the same over the non-landmark vertices;
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from facemotion_runtime._atomic import atomic_path
-from facemotion_runtime.decoders import open_decoder
+from facemotion_runtime.decoder_open import open_decoder
 from facemotion_runtime.models import ModelBundle
 from facemotion_runtime.surface_smooth import MeshLaplacian
 

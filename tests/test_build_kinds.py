@@ -84,7 +84,7 @@ def test_runtime_loads_every_built_kind(built):
 def test_s2d_and_linear_land_on_their_landmarks_rig_reports_its_residual(built):
     """Issue 14 goal 3: decoded landmark vertices within 0.05 mm of the requested landmarks (before the
     landmark fit the stand-in S2D and the fitted linear map miss them by far more)."""
-    from facemotion_runtime.decoders import open_decoder
+    from facemotion_runtime.decoder_open import open_decoder
     from facemotion_runtime.models import ModelBundle
 
     out, spec = built
@@ -105,7 +105,7 @@ def test_s2d_and_linear_land_on_their_landmarks_rig_reports_its_residual(built):
 def test_linear_blendshapes_shortcut_equals_the_solve_on_the_corrected_field(built):
     """The linear kind's weights skip the pass over the vertices; with the landmark fit they must still be
     the weights of its (corrected) dense output."""
-    from facemotion_runtime.decoders import open_decoder
+    from facemotion_runtime.decoder_open import open_decoder
     from facemotion_runtime.models import ModelBundle
 
     bundle = ModelBundle.load(built[0])

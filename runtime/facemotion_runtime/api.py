@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from . import compose
-from .decoders import open_decoder
+from .decoder_open import open_decoder
 from .errors import InputError, ModelError
 from .fitted import FittedFace, FittedTemplate, fitted_neutral, is_fitted_path, output_topology
 from .label_names import resolve_label
